@@ -1,0 +1,86 @@
+"""Driveline kinematics and torques (DESIGN 3.4): gearbox, inter-axle coupling, axle differentials.
+
+The driveline is written in generalised speeds q (a Lagrangian description of the constrained
+gear train): wheel speeds are omega = A q with A a constant [4, n_q] matrix fixed by the static
+choices, and the equations of motion are  M dq/dt = e_c T_in - A^T T_w  with T_w the ground torque
+on each wheel and T_in the drive torque at the carrier. Columns of A (FL, FR, RL, RR):
+  carrier speed omega_c          [1, 1, 1, 1]     always (the mean wheel speed)
+  centre "open": front - rear    [1, 1, -1, -1]   equal front/rear torques, free speeds
+  axle "open": left - right      [1, -1, 0, 0], [0, 0, 1, -1]
+The columns are orthogonal and all wheels have one inertia, so M is diagonal.
+
+"nospin" axles are kinematically locked; the overrunning wheel is released by a smooth lock weight
+(see `nospin_lock`). Wheel order everywhere: FL, FR, RL, RR.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from tdyn import smooth
+from tdyn.params import DrivelineParams, TireParams
+
+# Width of the smooth decision which wheel of an axle has the higher speed demand, in slip units.
+DEMAND_SLIP_WIDTH = 1e-3
+
+
+def coordinates(driveline: DrivelineParams) -> np.ndarray:
+    """The constant map A [4, n_q] from generalised speeds to wheel speeds (static choices only)."""
+    cols = [[1.0, 1.0, 1.0, 1.0]]
+    if driveline.centre == "open":
+        cols.append([1.0, 1.0, -1.0, -1.0])
+    if driveline.axle_diff == "open":
+        cols += [[1.0, -1.0, 0.0, 0.0], [0.0, 0.0, 1.0, -1.0]]
+    return np.array(cols).T
+
+
+def inertias(driveline: DrivelineParams, tire: TireParams, A: np.ndarray):
+    """Diagonal of M [n_q] in kg m^2: J_w |A_i|^2, plus the motor J_m (i_g i_0)^2 on the carrier speed."""
+    M = tire.wheel_inertia_kg_m2 * jnp.asarray((A * A).sum(axis=0))
+    reflected = driveline.motor_inertia_kg_m2 * (driveline.gear_ratio * driveline.axle_ratio) ** 2
+    return M.at[0].add(reflected)
+
+
+def efficiency_factor(T, eta, w=1.0):
+    """eta^s with s = smooth sign of the transmitted torque T: losses by power-flow direction."""
+    return eta ** smooth.smooth_sign(T, w)
+
+
+def carrier_torque(driveline: DrivelineParams, T_motor):
+    """Torque at the differential carriers from the motor torque [N m]: i_g * i_0 * eta_g^s * T_m."""
+    i = driveline.gear_ratio * driveline.axle_ratio
+    return i * T_motor * efficiency_factor(T_motor, driveline.gear_efficiency)
+
+
+def motor_speed(driveline: DrivelineParams, omega_c):
+    """Motor shaft speed [rad/s] for carrier (mean wheel) speed omega_c: i_g * i_0 * omega_c."""
+    return driveline.gear_ratio * driveline.axle_ratio * omega_c
+
+
+def shaft_torque(driveline: DrivelineParams, T_axle):
+    """Propeller-shaft torque [N m] of an axle carrying wheel torque T_axle: T / (i_0 * eta_a^s).
+
+    The front one is the measured channel, "front-axle torque" (DESIGN 3.4).
+    """
+    return T_axle / (driveline.axle_ratio * efficiency_factor(T_axle, driveline.axle_efficiency))
+
+
+def nospin_lock(sx_locked, T_locked, width_Nm):
+    """Lock weights [4] of no-spin axle differentials (DESIGN 3.4, US Army NoSPIN manuals).
+
+    Per axle, the wheel with the lower speed demand (the higher slip at carrier speed: the inner wheel
+    in a turn) stays locked, in drive and coast. The other stays locked while its locked torque is
+    positive and overruns (weight -> 0, free rolling) when locking would brake it:
+        s_L = S((sx_R - sx_L) / w_s)            probability that L has the higher speed demand
+        lambda_L = 1 - s_L (1 - S(T_L / w_T)),  lambda_R = 1 - (1 - s_L)(1 - S(T_R / w_T)).
+    sx_locked, T_locked: slip and wheel torque [N m] of each wheel held at carrier speed, shape [4].
+    In a tie (straight running) each wheel gets half the release, so the axle carries one locked
+    wheel's braking torque, as the discrete rule does.
+    """
+    sL, sR = sx_locked[0::2], sx_locked[1::2]
+    TL, TR = T_locked[0::2], T_locked[1::2]
+    s_left = smooth.sigmoid(sR - sL, DEMAND_SLIP_WIDTH)
+    lam_L = 1.0 - s_left * (1.0 - smooth.sigmoid(TL, width_Nm))
+    lam_R = 1.0 - (1.0 - s_left) * (1.0 - smooth.sigmoid(TR, width_Nm))
+    return jnp.stack([lam_L[0], lam_R[0], lam_L[1], lam_R[1]])

@@ -1,0 +1,192 @@
+"""The planar vehicle (DESIGN 3.6): body, wheel kinematics, tire forces, driveline and drive source.
+
+`derivative(params, state, inputs) -> (rates, outputs)` assembles the modules: wheel loads from
+loads.py, the loaded tire from tire.py, shear and resistance from ground.py, lock weights and the
+gear train from driveline.py. The body moves in the road plane with velocities (v_x, v_y, r) of the
+CoG in body axes (x forwards, y left); its pose (x, y, psi) is the CoG in world axes.
+
+Drive sources share one interface: given the carrier speed, the load torque the wheels put on the
+carrier and the carrier inertia, a source returns the drive torque at the carrier, the rates of its
+own states and its outputs. "speed" is an ideal speed source (a stiff first-order servo on the
+commanded carrier speed, so the carrier speed follows the command with lag tau_s and equals it in a
+steady state); "torque" applies the commanded motor torque through the gearbox.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from tdyn import driveline as dl
+from tdyn import ground as gr
+from tdyn import loads
+from tdyn import tire as tr
+from tdyn.params import VehicleParams, pytree_dataclass
+from tdyn.scenario import Inputs
+
+
+@pytree_dataclass
+class Dyn:
+    """The integrated (stiff) states: body velocities [3] (v_x, v_y [m/s], r [rad/s]), generalised
+    driveline speeds [n_q] (rad/s, see driveline.py), filtered body accelerations [2] (a_x, a_y
+    [m/s^2], which drive the load transfer), and the drive source's own states [n_d]."""
+
+    body: jax.Array
+    driveline: jax.Array
+    load: jax.Array
+    drive: jax.Array
+
+
+@pytree_dataclass
+class State:
+    """pose [3]: CoG x, y [m] and heading psi [rad] in world axes; dyn: the integrated states."""
+
+    pose: jax.Array
+    dyn: Dyn
+
+
+class DriveOut(NamedTuple):
+    torque: jax.Array  # at the carrier [N m]
+    rates: jax.Array  # d(drive states)/dt [n_d]
+    outputs: dict
+
+
+class DriveSource(NamedTuple):
+    n_states: int
+    init: Callable  # (params, inputs) -> states [n_d]
+    carrier: Callable  # (params, states, omega_c, load_torque, inertia, inputs) -> DriveOut
+
+
+def _speed_carrier(params, s, omega_c, load_torque, inertia, inputs):
+    servo = (inputs.carrier_speed_rad_s - omega_c) / params.sim.speed_servo_tau_s
+    T = load_torque + inertia * servo
+    return DriveOut(T, s, {"drive_torque_Nm": T})
+
+
+def _torque_carrier(params, s, omega_c, load_torque, inertia, inputs):
+    T = dl.carrier_torque(params.driveline, inputs.motor_torque_Nm)
+    return DriveOut(T, s, {"drive_torque_Nm": T})
+
+
+def _no_states(params, inputs):
+    return jnp.zeros((0,), jnp.result_type(float))
+
+
+DRIVES: dict[str, DriveSource] = {
+    "speed": DriveSource(0, _no_states, _speed_carrier),
+    "torque": DriveSource(0, _no_states, _torque_carrier),
+}
+
+
+def drive_source(params: VehicleParams) -> DriveSource:
+    return DRIVES[params.driveline.drive]
+
+
+def initial_state(params: VehicleParams, inputs: Inputs, speed_mps=0.0) -> State:
+    """A state at rest (or rolling freely at speed_mps, wheels at the matching speed), heading 0."""
+    f = jnp.result_type(float)
+    A = dl.coordinates(params.driveline)
+    mp = loads.mass_properties(params.body)
+    W = loads.wheel_loads(params.body, mp, 0.0, 0.0, inputs.grade_rad)
+    r_e = jnp.mean(tr.contact(params.tire, W).r_e)
+    q = jnp.zeros((A.shape[1],), f).at[0].set(speed_mps / r_e)
+    return State(
+        pose=jnp.zeros((3,), f),
+        dyn=Dyn(
+            body=jnp.asarray([speed_mps, 0.0, 0.0], f),
+            driveline=q,
+            load=jnp.zeros((2,), f),
+            drive=drive_source(params).init(params, inputs),
+        ),
+    )
+
+
+def _tire_forces(params: VehicleParams, c: tr.Contact, omega, vxw, vyw):
+    sx, sy = gr.slip(c.r_e, omega, vxw, vyw, params.sim.v_eps_mps)
+    Fx, Fy = gr.shear_force(params.ground, c, sx, sy)
+    return sx, sy, Fx, Fy
+
+
+def derivative(params: VehicleParams, state: State, inputs: Inputs):
+    """Rates of the state and the logged outputs at one instant (DESIGN 3.1-3.6).
+
+    Returns (pose_rate [3], Dyn of rates, outputs dict). Per-wheel outputs have shape [4].
+    """
+    b, d = params.body, params.driveline
+    v_x, v_y, r = state.dyn.body[0], state.dyn.body[1], state.dyn.body[2]
+    q = state.dyn.driveline
+    a_f = state.dyn.load
+    psi = state.pose[2]
+
+    mp = loads.mass_properties(b)
+    x_k, y_k = loads.wheel_positions(b, mp)
+    W = loads.wheel_loads(b, mp, a_f[0], a_f[1], inputs.grade_rad)
+    c = tr.contact(params.tire, W)
+
+    # Wheel-centre velocities: body axes, then wheel axes (steer angle delta, positive left).
+    vx_b, vy_b = v_x - r * y_k, v_y + r * x_k
+    cs, sn = jnp.cos(inputs.steer_rad), jnp.sin(inputs.steer_rad)
+    vxw, vyw = cs * vx_b + sn * vy_b, -sn * vx_b + cs * vy_b
+
+    A = dl.coordinates(d)
+    omega_locked = jnp.asarray(A) @ q
+    sx, sy, Fx, Fy = _tire_forces(params, c, omega_locked, vxw, vyw)
+    if d.axle_diff == "nospin":
+        lam = dl.nospin_lock(sx, Fx * c.r_l, d.overrun_width_Nm)
+        omega_free = vxw / c.r_e
+        omega = lam * omega_locked + (1.0 - lam) * omega_free
+        sx, sy, Fx, Fy = _tire_forces(params, c, omega, vxw, vyw)
+    else:
+        lam = jnp.ones(4, omega_locked.dtype)
+        omega = omega_locked
+
+    Rx = gr.resistance_force(params.ground, c, vxw, params.sim.v_eps_mps)
+    Fxw = Fx + Rx
+    Fxb, Fyb = cs * Fxw - sn * Fy, sn * Fxw + cs * Fy
+
+    g_x = -mp.m * loads.G * jnp.sin(inputs.grade_rad)
+    a_x = (jnp.sum(Fxb) + g_x) / mp.m
+    a_y = jnp.sum(Fyb) / mp.m
+    Mz = jnp.sum(x_k * Fyb - y_k * Fxb)
+    body_rate = jnp.stack([a_x + r * v_y, a_y - r * v_x, Mz / mp.I_z])
+    load_rate = (jnp.stack([a_x, a_y]) - a_f) / params.sim.load_transfer_tau_s
+
+    T_w = Fx * c.r_l
+    M = dl.inertias(d, params.tire, A)
+    Q = jnp.asarray(A).T @ T_w
+    src = drive_source(params)
+    drv = src.carrier(params, state.dyn.drive, q[0], Q[0], M[0], inputs)
+    q_rate = (-Q).at[0].add(drv.torque) / M
+
+    # Shaft torques include the inertia torque of the wheels that follow the carrier.
+    T_shaft_w = T_w + lam * params.tire.wheel_inertia_kg_m2 * (jnp.asarray(A) @ q_rate)
+    front = dl.shaft_torque(d, T_shaft_w[0] + T_shaft_w[1])
+    rear = dl.shaft_torque(d, T_shaft_w[2] + T_shaft_w[3])
+
+    pose_rate = jnp.stack([v_x * jnp.cos(psi) - v_y * jnp.sin(psi), v_x * jnp.sin(psi) + v_y * jnp.cos(psi), r])
+    rates = Dyn(body=body_rate, driveline=q_rate, load=load_rate, drive=drv.rates)
+    outputs = {
+        "front_axle_torque_Nm": front,
+        "rear_axle_torque_Nm": rear,
+        "vehicle_speed_mps": v_x,
+        "lateral_speed_mps": v_y,
+        "yaw_rate_rad_s": r,
+        "carrier_speed_rad_s": q[0],
+        "motor_speed_rad_s": dl.motor_speed(d, q[0]),
+        "wheel_torque_Nm": T_w,
+        "wheel_speed_rad_s": omega,
+        "wheel_slip": sx,
+        "wheel_lateral_slip": sy,
+        "wheel_load_N": c.W,
+        "wheel_thrust_N": Fx,
+        "wheel_lateral_force_N": Fy,
+        "wheel_resistance_N": -Rx,
+        "wheel_lock": lam,
+        "rolling_radius_m": c.r_e,
+        "accel_x_mps2": a_x,
+        "accel_y_mps2": a_y,
+        **drv.outputs,
+    }
+    return pose_rate, rates, outputs
