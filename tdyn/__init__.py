@@ -1,0 +1,24 @@
+"""tdyn: differentiable drive-system dynamics of AWD off-road machines without a centre differential.
+
+The public surface; notebooks and the CLI use only these names. Global JAX configuration (x64) is
+left to the entry point: enable it with `jax.config.update("jax_enable_x64", True)` for fitting.
+"""
+
+from tdyn import scenario as scenario
+from tdyn.loads import WHEELS as WHEELS
+from tdyn.params import ParamError as ParamError
+from tdyn.params import VehicleParams as VehicleParams
+from tdyn.params import from_dict as from_dict
+from tdyn.params import get_field as get_field
+from tdyn.params import load_vehicle as load_vehicle
+from tdyn.params import set_field as set_field
+from tdyn.scenario import Inputs as Inputs
+from tdyn.simulate import batch_rollout as batch_rollout
+from tdyn.simulate import rollout as rollout
+from tdyn.simulate import step as step
+from tdyn.steady import steady_state as steady_state
+from tdyn.vehicle import State as State
+from tdyn.vehicle import derivative as derivative
+from tdyn.vehicle import initial_state as initial_state
+
+__version__ = "0.1.0"

@@ -84,14 +84,18 @@ def drive_source(params: VehicleParams) -> DriveSource:
     return DRIVES[params.driveline.drive]
 
 
+def static_rolling_radius(params: VehicleParams, inputs: Inputs):
+    """Mean effective rolling radius r_e [m] of the four wheels under static loads."""
+    mp = loads.mass_properties(params.body)
+    W = loads.wheel_loads(params.body, mp, 0.0, 0.0, inputs.grade_rad)
+    return jnp.mean(tr.contact(params.tire, W).r_e)
+
+
 def initial_state(params: VehicleParams, inputs: Inputs, speed_mps=0.0) -> State:
     """A state at rest (or rolling freely at speed_mps, wheels at the matching speed), heading 0."""
     f = jnp.result_type(float)
     A = dl.coordinates(params.driveline)
-    mp = loads.mass_properties(params.body)
-    W = loads.wheel_loads(params.body, mp, 0.0, 0.0, inputs.grade_rad)
-    r_e = jnp.mean(tr.contact(params.tire, W).r_e)
-    q = jnp.zeros((A.shape[1],), f).at[0].set(speed_mps / r_e)
+    q = jnp.zeros((A.shape[1],), f).at[0].set(speed_mps / static_rolling_radius(params, inputs))
     return State(
         pose=jnp.zeros((3,), f),
         dyn=Dyn(

@@ -1,0 +1,79 @@
+"""Steady operating points by safeguarded Newton with implicit-function gradients (DESIGN 3.8).
+
+A steady state is a root of the rates of the integrated states, f(z) = 0 (the pose keeps moving).
+With zero steer this is the straight run (a very large circle when the CoG is off the centreline);
+with a steer input it is a steady circle. The solve is Newton's method with an affine-invariant
+damping test (Deuflhard's natural monotonicity: a step length is accepted when the simplified Newton
+correction shrinks), run for a fixed number of iterations so it is jit/vmap clean. Derivatives of
+the root with respect to the parameters come from the implicit-function theorem via
+`jax.lax.custom_root`, not from unrolling the iterations:  dz*/dp = -(df/dz)^-1 df/dp.
+
+A steady state needs a drive that fixes the speed: the "speed" source does; a prescribed motor
+torque on hard ground does not (the speed then grows or falls without bound), and is refused.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
+
+from tdyn.params import VehicleParams
+from tdyn.scenario import Inputs
+from tdyn.simulate import _solve
+from tdyn.vehicle import State, derivative, initial_state, static_rolling_radius
+
+NEWTON_ITERATIONS = 30
+STEP_LENGTHS = 2.0 ** -jnp.arange(12)  # damping factors tried at each iteration, all in parallel
+SPEED_FIXING_DRIVES = ("speed",)
+
+
+def _rates(params, pose, unravel, inputs):
+    def f(z):
+        _, rates, _ = derivative(params, State(pose=pose, dyn=unravel(z)), inputs)
+        return ravel_pytree(rates)[0]
+
+    return f
+
+
+def newton(f, z0, iterations=NEWTON_ITERATIONS):
+    """Damped Newton for f(z) = 0 with the natural monotonicity test; fixed iteration count."""
+
+    def body(_, z):
+        J = jax.jacfwd(f)(z)
+        dz = _solve(J, -f(z))
+        size = jnp.sum(dz * dz)
+        cand = z[None, :] + STEP_LENGTHS[:, None] * dz[None, :]
+        simplified = jax.vmap(lambda zc: _solve(J, -f(zc)))(cand)
+        ok = jnp.sum(simplified * simplified, axis=1) < size * (1.0 - STEP_LENGTHS / 4.0) ** 2
+        pick = jnp.argmax(ok)  # the longest acceptable step; the shortest if none is acceptable
+        pick = jnp.where(jnp.any(ok), pick, STEP_LENGTHS.shape[0] - 1)
+        return jnp.where(size > 0, cand[pick], z)
+
+    return jax.lax.fori_loop(0, iterations, body, z0)
+
+
+def _steady(params: VehicleParams, inputs: Inputs):
+    if params.driveline.drive not in SPEED_FIXING_DRIVES:
+        raise ValueError(
+            f"a steady state needs a drive that fixes the speed ({', '.join(SPEED_FIXING_DRIVES)}); "
+            f"driveline.drive = {params.driveline.drive!r} does not"
+        )
+    speed = inputs.carrier_speed_rad_s * static_rolling_radius(params, inputs)
+    guess = initial_state(params, inputs, speed_mps=speed)
+    z0, unravel = ravel_pytree(guess.dyn)
+    f = _rates(params, guess.pose, unravel, inputs)
+    tangent = lambda g, y: jnp.linalg.solve(jax.jacfwd(g)(y), y)
+    z = jax.lax.custom_root(f, z0, lambda fun, x0: newton(fun, x0), tangent)
+    state = State(pose=guess.pose, dyn=unravel(z))
+    _, rates, outputs = derivative(params, state, inputs)
+    outputs = {**outputs, "steady_residual": jnp.sqrt(jnp.sum(ravel_pytree(rates)[0] ** 2))}
+    return state, outputs
+
+
+steady_state = jax.jit(_steady)
+steady_state.__doc__ = """Steady operating point for constant inputs (one instant, no time axis).
+
+Returns (state, outputs): outputs as logged by a rollout, plus "steady_residual", the norm of the
+rates at the returned state. Differentiable in params by the implicit-function theorem.
+"""
