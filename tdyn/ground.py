@@ -13,7 +13,7 @@ from tdyn import smooth
 from tdyn.params import GroundParams
 from tdyn.tire import Contact
 
-SLIP_NORM_EPS = 1e-6  # e in |sigma|_e: regularises d|sigma|/dsigma at zero slip
+SLIP_NORM_EPS = 1e-9  # e in |sigma|_e: regularises d|sigma|/dsigma at zero slip
 SERIES_BELOW = 0.1  # below this u the exact G loses ~1e-3 to cancellation in float32
 ASYMPTOTE_ABOVE = 30.0  # above this u, exp(-u) < 1e-13: G = (u - 1)/u^2
 

@@ -224,12 +224,13 @@ CHOICES = {
 BEKKER_ONLY = ("n", "k_c_N_per_m_n1", "k_phi_N_per_m_n2")
 
 
-def _number(where: str, name: str, value: Any) -> float:
+def _number(where: str, name: str, value: Any, valid: str = "") -> float:
+    valid = f" (valid range {valid})" if valid else ""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParamError(f"{where}: {name} = {value!r} is not a number")
+        raise ParamError(f"{where}: {name} = {value!r} is not a number{valid}")
     v = float(value)
     if not math.isfinite(v):
-        raise ParamError(f"{where}: {name} = {value!r} is not finite")
+        raise ParamError(f"{where}: {name} = {value!r} is not finite{valid}")
     return v
 
 
@@ -252,7 +253,7 @@ def _check_table(where: str, prefix: str, table: dict, specs: dict[str, Spec], c
                 raise ParamError(f"{where}: missing required field {prefix}.{key} (valid range {spec.range_text()})")
             out[key] = spec.default
             continue
-        v = _number(where, f"{prefix}.{key}", table[key])
+        v = _number(where, f"{prefix}.{key}", table[key], spec.range_text())
         if not spec.contains(v):
             raise ParamError(f"{where}: {prefix}.{key} = {v:g} is outside the valid range {spec.range_text()}")
         out[key] = v
@@ -298,15 +299,16 @@ def validate(raw: dict, where: str = "<vehicle>") -> dict[str, dict]:
             raise ParamError(f"{where}: unknown section [{key}]; known sections: {', '.join(SECTIONS)}")
     out: dict[str, dict] = {}
     for section in SECTIONS:
-        table = dict(raw.get(section, {}))
+        table = raw.get(section, {})
         if not isinstance(table, dict):
-            raise ParamError(f"{where}: [{section}] must be a table")
+            raise ParamError(f"{where}: [{section}] must be a table, not {section} = {table!r}")
+        table = dict(table)
         added = table.pop("added_mass", []) if section == "body" else None
         if section == "body" and "body" not in raw:
             raise ParamError(f"{where}: missing section [body]")
         out[section] = _check_table(where, section, table, SCHEMA[section], _static_choices(section))
         if section == "body":
-            if not isinstance(added, list):
+            if not isinstance(added, list) or not all(isinstance(a, dict) for a in added):
                 raise ParamError(f"{where}: body.added_mass must be an array of tables ([[body.added_mass]])")
             out["body"]["added_mass"] = [
                 _check_table(where, f"body.added_mass[{i}]", a, SCHEMA["body.added_mass"], {})
@@ -377,8 +379,10 @@ def read_toml(path: str | Path) -> dict:
             return tomllib.load(fh)
     except FileNotFoundError:
         raise ParamError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as err:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ParamError(f"{path}: malformed TOML: {err}") from None
+    except OSError as err:
+        raise ParamError(f"{path}: cannot read: {err.strerror}") from None
 
 
 def load_vehicle(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> VehicleParams:

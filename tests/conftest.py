@@ -1,0 +1,82 @@
+"""Shared test setup: float64 (set here, by the test entry point, as DESIGN 2 asks) and vehicle files."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import jax
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+
+ROOT = Path(__file__).resolve().parents[1]
+VEHICLE = ROOT / "data" / "ewh35" / "vehicle.toml"
+BAD_VEHICLES = Path(__file__).resolve().parent / "data" / "bad_vehicles"
+
+DELETE = object()  # a value for tmp_vehicle's changes: remove the field
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, float) and not math.isfinite(v):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    return repr(v)
+
+
+def write_toml(path: Path, raw: dict) -> Path:
+    """A minimal TOML writer for vehicle mappings: tables of scalars and [[body.added_mass]] arrays."""
+    lines: list[str] = []
+    for section, table in raw.items():
+        lines.append(f"[{section}]")
+        arrays = {k: v for k, v in table.items() if isinstance(v, list)}
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in table.items() if k not in arrays)
+        for k, items in arrays.items():
+            for item in items:
+                lines += ["", f"[[{section}.{k}]]"]
+                lines.extend(f"{ik} = {_toml_value(iv)}" for ik, iv in item.items())
+        lines.append("")
+    path.write_text("\n".join(lines))
+    return path
+
+
+@pytest.fixture(scope="session")
+def vehicle_path() -> Path:
+    """The reference vehicle, data/ewh35/vehicle.toml."""
+    return VEHICLE
+
+
+@pytest.fixture(scope="session")
+def vehicle_raw() -> dict:
+    """The reference vehicle file as read by tomllib (the values the tests compare against)."""
+    with open(VEHICLE, "rb") as fh:
+        return tomllib.load(fh)
+
+
+@pytest.fixture
+def tmp_vehicle(tmp_path):
+    """A function writing a modified copy of the reference vehicle; returns the new file's path.
+
+    tmp_vehicle({"body.cog_x_m": 1.2, "tire.k_z_N_per_m": DELETE}, added_mass=[{...}], name="v.toml")
+    """
+    counter = iter(range(10**6))
+
+    def make(changes: dict | None = None, added_mass: list[dict] | None = None, name: str | None = None) -> Path:
+        with open(VEHICLE, "rb") as fh:
+            raw = tomllib.load(fh)
+        for dotted, value in (changes or {}).items():
+            section, key = dotted.split(".")
+            table = raw.setdefault(section, {})
+            if value is DELETE:
+                del table[key]
+            else:
+                table[key] = value
+        if added_mass is not None:
+            raw["body"]["added_mass"] = added_mass
+        return write_toml(tmp_path / (name or f"vehicle_{next(counter)}.toml"), raw)
+
+    return make
