@@ -398,8 +398,15 @@ def get_field(params: VehicleParams, name: str):
 
 
 def set_field(params: VehicleParams, name: str, value) -> VehicleParams:
-    """A copy of params with the leaf at a dotted name replaced (traced values allowed)."""
+    """A copy of params with the leaf at a dotted name replaced (traced values and batches allowed).
+
+    The value takes the dtype of the leaf it replaces, so a Python float does not become a weakly
+    typed array that would recompile a jitted rollout. (On a tree of vmap axes, leaves are kept.)
+    """
     section, key = name.split(".")
+    old = getattr(getattr(params, section), key)
+    if isinstance(old, (jax.Array, np.ndarray)) and value is not None:
+        value = jnp.asarray(value, dtype=old.dtype)
     sub = dataclasses.replace(getattr(params, section), **{key: value})
     return dataclasses.replace(params, **{section: sub})
 

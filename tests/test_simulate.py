@@ -1,0 +1,121 @@
+"""Rollouts: agreement with the steady state, time-step convergence, gradients, no retrace, batching."""
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import tdyn
+from tdyn import scenario, simulate
+
+REF = tdyn.load_vehicle(Path(__file__).parents[1] / "data/ewh35/vehicle.toml")
+FIELDS = ("ground.K_m", "tire.k_z_N_per_m", "tire.eta_r", "body.cog_x_m")
+KEYS = ("front_axle_torque_Nm", "rear_axle_torque_Nm", "vehicle_speed_mps")
+
+
+def with_dt(params, dt):
+    return dataclasses.replace(params, sim=dataclasses.replace(params.sim, dt_s=jnp.asarray(dt)))
+
+
+def run(params, duration=20.0, speed=3.0):
+    dt = float(params.sim.dt_s)
+    u = scenario.straight(duration, dt, speed)
+    s0 = tdyn.initial_state(params, jax.tree.map(lambda a: a[0], u))
+    _, out = tdyn.rollout(params, s0, u)
+    return {k: float(out[k][-1]) for k in KEYS}, out
+
+
+CASES = {"reference": REF, "LoR 3:7 (front axle dragged)": tdyn.set_field(REF, "body.cog_x_m", jnp.asarray(0.84))}
+
+
+@pytest.fixture(scope="module", params=list(CASES))
+def ends(request):
+    p = CASES[request.param]
+    _, steady = tdyn.steady_state(p, scenario.constant(3.0))
+    return {"steady": {k: float(steady[k]) for k in KEYS}, "dt": run(p)[0], "dt/2": run(with_dt(p, 0.001))[0]}
+
+
+def test_rollout_end_agrees_with_steady_state(ends):
+    for k in KEYS:
+        assert ends["dt"][k] == pytest.approx(ends["steady"][k], rel=5e-3), k
+
+
+def test_halving_dt_changes_steady_outputs_by_less_than_one_percent(ends):
+    for k in KEYS:
+        assert ends["dt/2"][k] == pytest.approx(ends["dt"][k], rel=1e-2), k
+
+
+def test_stable_at_5_ms_from_rest():
+    end, out = run(with_dt(REF, 0.005), duration=10.0)
+    assert all(np.all(np.isfinite(v)) for v in out.values())
+    _, steady = tdyn.steady_state(REF, scenario.constant(3.0))
+    assert end["front_axle_torque_Nm"] == pytest.approx(float(steady["front_axle_torque_Nm"]), rel=5e-3)
+
+
+def test_standstill_stays_at_rest():
+    end, out = run(REF, duration=2.0, speed=0.0)
+    assert all(np.all(np.isfinite(v)) for v in out.values())
+    assert np.max(np.abs(out["vehicle_speed_mps"])) < 1e-9
+
+
+def test_no_retrace_for_new_parameter_values():
+    run(REF)
+    size = tdyn.rollout._cache_size()
+    for K, x in ((0.02, 1.3), (0.011, 1.7)):
+        p = tdyn.set_field(tdyn.set_field(REF, "ground.K_m", jnp.asarray(K)), "body.cog_x_m", jnp.asarray(x))
+        run(p)
+    assert tdyn.rollout._cache_size() == size
+
+
+def test_batch_rollout_equals_single_rollouts():
+    xs = jnp.array([1.0, 1.512, 1.9])
+    dt = float(REF.sim.dt_s)
+    u = scenario.straight(3.0, dt, 3.0)
+    s0 = tdyn.initial_state(REF, jax.tree.map(lambda a: a[0], u))
+    batched = jax.tree.map(lambda a: jnp.broadcast_to(a, (3,) + a.shape), REF)
+    batched = tdyn.set_field(batched, "body.cog_x_m", xs)
+    _, out = tdyn.batch_rollout(batched, s0, u, in_axes=(0, None, None))
+    for i, x in enumerate(xs):
+        _, single = tdyn.rollout(tdyn.set_field(REF, "body.cog_x_m", x), s0, u)
+        np.testing.assert_allclose(out["front_axle_torque_Nm"][i], single["front_axle_torque_Nm"], rtol=1e-10, atol=1e-8)
+
+
+def front_after(values, duration=10.0):
+    p = REF
+    for name, v in zip(FIELDS, values):
+        p = tdyn.set_field(p, name, v)
+    u = scenario.straight(duration, float(REF.sim.dt_s), 3.0)
+    s0 = tdyn.initial_state(p, jax.tree.map(lambda a: a[0], u))
+    _, out = simulate._rollout(p, s0, u)
+    return out["front_axle_torque_Nm"][-1]
+
+
+def test_rollout_gradients_match_central_differences():
+    """d(front-axle torque)/d(K, k_z, eta_r, cog_x) after a 10 s rollout, forward mode vs central FD."""
+    x0 = jnp.stack([tdyn.get_field(REF, n) for n in FIELDS])
+    jac = np.asarray(jax.jit(jax.jacfwd(front_after))(x0))
+    f = jax.jit(front_after)
+    for i in range(len(FIELDS)):
+        h = 1e-5 * float(x0[i])
+        fd = (float(f(x0.at[i].add(h))) - float(f(x0.at[i].add(-h)))) / (2 * h)
+        assert jac[i] == pytest.approx(fd, rel=1e-4), FIELDS[i]
+
+
+def test_reverse_mode_through_the_rollout_matches_forward_mode():
+    x0 = jnp.stack([tdyn.get_field(REF, n) for n in FIELDS])
+    short = lambda x: front_after(x, duration=1.0)
+    np.testing.assert_allclose(jax.jit(jax.grad(short))(x0), jax.jit(jax.jacfwd(short))(x0), rtol=1e-8)
+
+
+def test_torque_drive_accelerates_with_excess_torque():
+    p = dataclasses.replace(REF, driveline=dataclasses.replace(REF.driveline, drive="torque"))
+    dt = float(p.sim.dt_s)
+    resist = float(p.ground.f_r * p.body.mass_kg) * 9.81 * float(p.tire.r0_m) / float(p.driveline.gear_ratio)
+    u = scenario.straight(5.0, dt, motor_torque_Nm=2.0 * resist, ramp_s=0.5)
+    s0 = tdyn.initial_state(p, jax.tree.map(lambda a: a[0], u))
+    _, out = tdyn.rollout(p, s0, u)
+    v = np.asarray(out["vehicle_speed_mps"])
+    assert np.all(np.isfinite(v)) and v[-1] > v[len(v) // 2] > 0.05
