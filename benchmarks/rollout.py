@@ -47,7 +47,8 @@ from scipy.integrate import solve_ivp
 
 import tdyn
 
-VEHICLE = Path(__file__).resolve().parents[1] / "data" / "ewh35" / "vehicle.toml"
+ROOT = Path(__file__).resolve().parents[1]
+VEHICLE = ROOT / "data" / "ewh35" / "vehicle.toml"
 CARRIER_SPEED_RAD_S = 3.0
 RAMP_S = 2.0
 COG_X_SPREAD = (0.3, 0.7)  # of the wheelbase
@@ -166,7 +167,7 @@ def measure(args) -> dict:
     state0 = tdyn.initial_state(params, jax.tree.map(lambda a: a[0], inputs))
     out = {
         "dtype": args.dtype, "dt_s": dt, "n_steps": n, "t_end_s": n * dt,
-        "jax": jax.__version__, "device": f"{jax.devices()[0].platform} ({jax.devices()[0].device_kind})",
+        "jax": jax.__version__, "device": f"{len(jax.devices())} x {jax.devices()[0].device_kind}",
         "rollouts": [time_rollout(params, state0, inputs, int(b)) for b in args.batch.split(",")],
     }
     if args.dtype == "float64":
@@ -197,6 +198,12 @@ def cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
+def shown(path: Path) -> str:
+    """path relative to the repository root where it lies inside it."""
+    path = path.resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
 def rel(a: float, b: float) -> float:
     return abs(a - b) / abs(b)
 
@@ -214,8 +221,7 @@ def report(args, results: dict[str, dict]) -> str:
         f"- software: Python {platform.python_version()}, jax {any_result['jax']} on {any_result['device']}, "
         f"numpy {np.__version__}, scipy {scipy.__version__}",
         f"- scenario: straight, {t_end:g} s at dt {dt * 1e3:g} ms = {n} steps, carrier speed "
-        f"{CARRIER_SPEED_RAD_S:g} rad/s ramped over {RAMP_S:g} s, from rest; vehicle {args.vehicle.name} "
-        f"({args.vehicle.parent.name}); batches > 1 sweep body.cog_x_m over "
+        f"{CARRIER_SPEED_RAD_S:g} rad/s ramped over {RAMP_S:g} s, from rest; vehicle {shown(args.vehicle)}; batches > 1 sweep body.cog_x_m over "
         f"{COG_X_SPREAD[0]:g}-{COG_X_SPREAD[1]:g} L (batch_rollout, in_axes=(0, None, None))",
         "",
         "| dtype | batch | first call [s] (compile + run) | run [s] | scenario-steps/s | vs SciPy BDF |",

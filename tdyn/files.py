@@ -18,11 +18,18 @@ import numpy as np
 from tdyn.loads import WHEELS
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.chmod(tmp, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -82,9 +89,12 @@ def write_timeseries_csv(path: str | Path, time_s: np.ndarray, outputs: dict) ->
 
 
 def summary_values(values: dict) -> dict:
-    """Scalars as floats and per-wheel values as {FL: ..., FR: ..., RL: ..., RR: ...}."""
+    """Scalars as floats and per-wheel values as {FL: ..., FR: ..., RL: ..., RR: ...}; the measured
+    channel and the speed first."""
     out = {}
-    for name, v in values.items():
+    order = [k for k in FIRST_COLUMNS if k in values] + sorted(k for k in values if k not in FIRST_COLUMNS)
+    for name in order:
+        v = values[name]
         v = np.asarray(v)
         if v.ndim == 1 and v.shape[0] == 4:
             out[name] = {w: float(x) for w, x in zip(WHEELS, v)}
