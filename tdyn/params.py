@@ -215,6 +215,26 @@ SCHEMA: dict[str, dict[str, Spec]] = {
     },
 }
 
+# The class ranges of DESIGN section 9: where the reference machine's parameters plausibly lie. They
+# bound identification and the property tests; the schema above only refuses the unphysical.
+CLASS_RANGES: dict[str, tuple[float, float]] = {
+    "body.mass_kg": (6500.0, 17000.0),
+    "body.wheelbase_m": (2.5, 3.1),
+    "body.track_m": (1.75, 2.1),
+    "body.cog_x_m": (0.2 * 2.8, 0.8 * 2.8),  # x_g / L = 0.2 .. 0.8 at the reference wheelbase
+    "body.cog_y_m": (-0.3, 0.3),
+    "body.cog_h_m": (1.0, 1.8),
+    "tire.p_i_Pa": (3.0e5, 5.0e5),
+    "tire.p_c_Pa": (0.2e5, 1.0e5),
+    "tire.k_z_N_per_m": (0.66e6, 1.24e6),  # pi*(p_i + p_c)*sqrt(D*B) over the pressure ranges
+    "tire.eta_r": (0.2, 1.0),
+    "tire.c_X": (0.75, 1.0),
+    "ground.f_r": (0.01, 0.05),
+    "ground.c_Pa": (0.0, 5.0e3),
+    "ground.phi_deg": (30.0, 42.0),
+    "ground.K_m": (0.005, 0.04),
+}
+
 CHOICES = {
     ("ground", "type"): ("hard", "bekker"),
     ("driveline", "axle_diff"): ("nospin", "locked", "open"),

@@ -1,0 +1,50 @@
+"""Property test (DESIGN 8): no NaN or inf in outputs or gradients anywhere in the class ranges of
+DESIGN section 9, for steady states and rollouts from rest, on every differential variant."""
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import tdyn
+from tdyn import scenario
+from tdyn.params import CLASS_RANGES
+
+REF = tdyn.load_vehicle(Path(__file__).parents[1] / "data/ewh35/vehicle.toml")
+N = 24
+
+
+def sample(params, n, seed):
+    """n parameter sets drawn uniformly from the class ranges (a batch along a new leading axis)."""
+    rng = np.random.default_rng(seed)
+    batched = jax.tree.map(lambda a: jnp.broadcast_to(a, (n,) + a.shape), params)
+    for name, (lo, hi) in CLASS_RANGES.items():
+        batched = tdyn.set_field(batched, name, rng.uniform(lo, hi, n))
+    L = np.asarray(tdyn.get_field(batched, "body.wheelbase_m"))
+    batched = tdyn.set_field(batched, "body.cog_x_m", rng.uniform(0.2, 0.8, n) * L)
+    return batched
+
+
+@pytest.mark.parametrize("axle_diff,centre", [("nospin", "rigid"), ("locked", "rigid"), ("open", "open")])
+def test_finite_everywhere_in_the_class_ranges(axle_diff, centre):
+    p = dataclasses.replace(REF, driveline=dataclasses.replace(REF.driveline, axle_diff=axle_diff, centre=centre))
+    batch = sample(p, N, seed=hash((axle_diff, centre)) % 2**32)
+    u = scenario.straight(2.0, float(p.sim.dt_s), 4.0, ramp_s=0.5)
+    s0 = tdyn.initial_state(p, jax.tree.map(lambda a: a[0], u))
+    _, out = tdyn.batch_rollout(batch, s0, u, in_axes=(0, None, None))
+    for k, v in out.items():
+        assert np.all(np.isfinite(v)), k
+
+    def front(params):
+        out = tdyn.steady_state(params, scenario.constant(4.0))[1]
+        return out["front_axle_torque_Nm"], out
+
+    grads, steady = jax.vmap(jax.grad(front, has_aux=True))(batch)
+    assert np.all(np.asarray(steady["steady_residual"]) < 1e-6)
+    for k, v in steady.items():
+        assert np.all(np.isfinite(v)), k
+    for name in CLASS_RANGES:
+        assert np.all(np.isfinite(tdyn.get_field(grads, name))), name
