@@ -1,7 +1,7 @@
 """Rollout throughput of tdyn against SciPy's BDF on the same equations (DESIGN 5).
 
     python benchmarks/rollout.py [--quick] [--batch 1,64,1024] [--duration-s 10] [--dt-s 0.002]
-                                 [--dtype float32|float64|both]
+                                 [--dtype float32|float64|both] [--devices 1,2]
 
 What is measured, on the reference vehicle (data/ewh35/vehicle.toml) driving the "straight" protocol
 (carrier speed ramped to 3 rad/s over 2 s, then held) from rest:
@@ -12,18 +12,24 @@ What is measured, on the reference vehicle (data/ewh35/vehicle.toml) driving the
   call (trace + compile + run) is timed apart from the later calls (run only; the fastest of as many
   as fit in about 2 s, at least one), each up to `block_until_ready`. Throughput is scenario-steps
   per second: batch * N / run time, N = duration / dt fixed steps.
+- Devices: with --devices D > 1 the process gets D host CPU devices
+  (--xla_force_host_platform_device_count) and the batch axis of the parameters is sharded over them,
+  so XLA partitions the same batch_rollout call into D per-core programs (on one device it only
+  parallelises inside single operations). Batches not divisible by D (and batch 1) are measured on
+  one device only. Default: 1 and the machine's CPU count.
 - SciPy: `solve_ivp(method="BDF", rtol=1e-6, atol=1e-8)` at batch 1 over the same horizon, on the full
   state vector [pose (x, y, psi), dyn] flattened with ravel_pytree: the RHS is `tdyn.derivative` and
   the Jacobian its `jax.jacfwd`, both jitted (parameters closed over as constants, compiled before
   the clock starts), with the same smoothstep speed ramp evaluated at SciPy's t. Its equivalent
-  throughput is N / wall time (the steps of dt that tdyn takes over the same horizon). SciPy always
-  runs in float64.
+  throughput is N / wall time (the steps of dt that tdyn takes over the same horizon), wall time
+  again the fastest of the calls that fit in about 2 s. SciPy always runs in float64, on one device.
 - Agreement: the front-axle torque at the end of the horizon, evaluated by `tdyn.derivative` at each
   integrator's final state, SciPy against tdyn at batch 1.
 
-Each dtype runs in its own subprocess (this script with --worker), because float64 needs
-jax_enable_x64 set before any array exists and float32 needs it off. The driver prints one
-markdown report and exits 0.
+Each (dtype, device count) runs in its own subprocess (this script with --worker): float64 needs
+jax_enable_x64 set before any array exists, float32 needs it off, and the device count is fixed when
+the backend starts. The driver prints one markdown report and exits 0. Timings are wall clock on a
+machine that may be shared: the report gives the load average when each worker started.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy
 from jax.flatten_util import ravel_pytree
+from jax.sharding import NamedSharding, PartitionSpec
 from scipy.integrate import solve_ivp
 
 import tdyn
@@ -54,7 +61,7 @@ RAMP_S = 2.0
 COG_X_SPREAD = (0.3, 0.7)  # of the wheelbase
 RTOL, ATOL = 1e-6, 1e-8
 RUN_BUDGET_S = 2.0
-TARGET_STEPS_PER_S = 1e6  # at batch 1024 on the 2-core CPU (DESIGN 5)
+TARGET_BATCH, TARGET_STEPS_PER_S = 1024, 1e6  # on the 2-core CPU (DESIGN 5)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -64,6 +71,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--duration-s", type=float, help="horizon [s] (default 10; quick: 2)")
     ap.add_argument("--dt-s", type=float, help="time step [s] (default: sim.dt_s of the vehicle file)")
     ap.add_argument("--dtype", choices=("float32", "float64", "both"), default="both")
+    ap.add_argument("--devices", help="comma-separated host CPU device counts (default 1 and the CPU count)")
     ap.add_argument("--vehicle", type=Path, default=VEHICLE)
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -71,7 +79,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.batch = "1,64" if args.quick else "1,64,1024"
     if args.duration_s is None:
         args.duration_s = 2.0 if args.quick else 10.0
+    if args.devices is None:
+        args.devices = ",".join(sorted({"1", str(os.cpu_count() or 1)}, key=int))
     return args
+
+
+def int_list(text: str) -> list[int]:
+    return [int(x) for x in text.split(",")]
 
 
 # ---------------------------------------------------------------------------------------- worker
@@ -82,6 +96,16 @@ def timed(call):
     t0 = time.perf_counter()
     result = jax.block_until_ready(call())
     return time.perf_counter() - t0, result
+
+
+def best_of(call) -> tuple[float, int, object]:
+    """(fastest wall seconds, number of calls, last result) of as many calls as fit in RUN_BUDGET_S
+    (at least one); the fastest is the one least disturbed by other processes."""
+    times, result = [], None
+    while not times or sum(times) < RUN_BUDGET_S:
+        wall_s, result = timed(call)
+        times.append(wall_s)
+    return min(times), len(times), result
 
 
 def speed_at(t: float) -> float:
@@ -99,11 +123,14 @@ def front_axle_torque(params, state, t: float) -> float:
 
 
 def cog_sweep(params, batch: int):
-    """params with a leading batch axis on every leaf and body.cog_x_m spread over COG_X_SPREAD * L."""
+    """params with a leading batch axis on every leaf, sharded over all devices, and body.cog_x_m
+    spread evenly over COG_X_SPREAD of the wheelbase."""
     batched = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch,) + a.shape), params)
     lo, hi = COG_X_SPREAD
     cog_x = jnp.linspace(lo, hi, batch, dtype=params.body.cog_x_m.dtype) * params.body.wheelbase_m
-    return tdyn.set_field(batched, "body.cog_x_m", cog_x)
+    swept = tdyn.set_field(batched, "body.cog_x_m", cog_x)
+    mesh = jax.make_mesh((jax.device_count(),), ("batch",), axis_types=(jax.sharding.AxisType.Auto,))
+    return jax.device_put(swept, NamedSharding(mesh, PartitionSpec("batch")))
 
 
 def time_rollout(params, state0, inputs, batch: int) -> dict:
@@ -118,12 +145,9 @@ def time_rollout(params, state0, inputs, batch: int) -> dict:
             return tdyn.batch_rollout(swept, state0, inputs, in_axes=(0, None, None))
 
     first_s, (final, _) = timed(call)
-    runs = []
-    while not runs or sum(runs) < RUN_BUDGET_S:
-        runs.append(timed(call)[0])
+    run_s, runs, _ = best_of(call)
     n = inputs.grade_rad.shape[0]
-    row = {"batch": batch, "first_s": first_s, "run_s": min(runs), "runs": len(runs),
-           "steps_per_s": batch * n / min(runs)}
+    row = {"batch": batch, "first_s": first_s, "run_s": run_s, "runs": runs, "steps_per_s": batch * n / run_s}
     if batch == 1:
         row["front_axle_torque_end_Nm"] = front_axle_torque(params, final, n * float(params.sim.dt_s))
     return row
@@ -147,17 +171,20 @@ def time_scipy(params, state0, t_end: float) -> dict:
 
     y0 = np.asarray(y0)
     fun(0.0, y0), jac(0.0, y0)  # compile before the clock starts
-    wall_s, sol = timed(lambda: solve_ivp(fun, (0.0, t_end), y0, method="BDF", jac=jac, rtol=RTOL, atol=ATOL))
+    wall_s, runs, sol = best_of(lambda: solve_ivp(fun, (0.0, t_end), y0, method="BDF", jac=jac, rtol=RTOL, atol=ATOL))
     if not sol.success:
         raise RuntimeError(f"solve_ivp BDF failed: {sol.message}")
     final = unravel(jnp.asarray(sol.y[:, -1]))
-    return {"wall_s": wall_s, "nfev": int(sol.nfev), "njev": int(sol.njev), "nlu": int(sol.nlu),
+    return {"wall_s": wall_s, "runs": runs, "nfev": int(sol.nfev), "njev": int(sol.njev), "nlu": int(sol.nlu),
             "steps": len(sol.t) - 1, "front_axle_torque_end_Nm": front_axle_torque(params, final, t_end)}
 
 
 def measure(args) -> dict:
-    """All figures of one dtype (runs in a fresh process; sets x64 before any array exists)."""
+    """All figures of one dtype and device count (a fresh process; x64 is set before any array)."""
     jax.config.update("jax_enable_x64", args.dtype == "float64")
+    devices = int(args.devices)
+    if jax.device_count() != devices:
+        raise RuntimeError(f"asked for {devices} host devices, JAX has {jax.device_count()}")
     params = tdyn.load_vehicle(args.vehicle)
     if args.dt_s is not None:
         params = tdyn.set_field(params, "sim.dt_s", jnp.asarray(args.dt_s, params.sim.dt_s.dtype))
@@ -165,12 +192,14 @@ def measure(args) -> dict:
     inputs = tdyn.scenario.straight(args.duration_s, dt, carrier_speed_rad_s=CARRIER_SPEED_RAD_S, ramp_s=RAMP_S)
     n = inputs.grade_rad.shape[0]
     state0 = tdyn.initial_state(params, jax.tree.map(lambda a: a[0], inputs))
+    batches = [b for b in int_list(args.batch) if devices == 1 or (b > 1 and b % devices == 0)]
     out = {
-        "dtype": args.dtype, "dt_s": dt, "n_steps": n, "t_end_s": n * dt,
-        "jax": jax.__version__, "device": f"{len(jax.devices())} x {jax.devices()[0].device_kind}",
-        "rollouts": [time_rollout(params, state0, inputs, int(b)) for b in args.batch.split(",")],
+        "dtype": args.dtype, "devices": devices, "load_avg_1min": os.getloadavg()[0],
+        "dt_s": dt, "n_steps": n, "t_end_s": n * dt,
+        "jax": jax.__version__, "device_kind": jax.devices()[0].device_kind,
+        "rollouts": [time_rollout(params, state0, inputs, b) for b in batches],
     }
-    if args.dtype == "float64":
+    if args.dtype == "float64" and devices == 1:
         out["scipy"] = time_scipy(params, state0, n * dt)
     return out
 
@@ -178,13 +207,15 @@ def measure(args) -> dict:
 # ---------------------------------------------------------------------------------------- driver
 
 
-def run_worker(args, dtype: str) -> dict:
-    """measure() for one dtype in a subprocess; its last stdout line is the JSON result."""
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--dtype", dtype,
+def run_worker(args, dtype: str, devices: int) -> dict:
+    """measure() in a subprocess with `devices` host CPU devices; its last stdout line is the JSON."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--dtype", dtype, "--devices", str(devices),
            "--batch", args.batch, "--duration-s", repr(args.duration_s), "--vehicle", str(args.vehicle)]
     if args.dt_s is not None:
         cmd += ["--dt-s", repr(args.dt_s)]
-    done = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, check=True)
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}".strip()
+    done = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, check=True, env=env)
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
@@ -198,6 +229,15 @@ def cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
+def git_revision() -> str:
+    try:
+        done = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=ROOT, capture_output=True, text=True,
+                              check=False)
+    except OSError:
+        return "unknown"
+    return done.stdout.strip() or "unknown"
+
+
 def shown(path: Path) -> str:
     """path relative to the repository root where it lies inside it."""
     path = path.resolve()
@@ -208,57 +248,79 @@ def rel(a: float, b: float) -> float:
     return abs(a - b) / abs(b)
 
 
-def report(args, results: dict[str, dict]) -> str:
-    any_result = next(iter(results.values()))
-    scipy_res = results.get("float64", {}).get("scipy")
-    n, dt, t_end = any_result["n_steps"], any_result["dt_s"], any_result["t_end_s"]
-    scipy_rate = n / scipy_res["wall_s"] if scipy_res else None
-    lines = [
+def header(args, first: dict) -> list[str]:
+    n, dt, t_end = first["n_steps"], first["dt_s"], first["t_end_s"]
+    return [
         "## tdyn rollout throughput (benchmarks/rollout.py)",
         "",
-        f"- date: {datetime.datetime.now().astimezone().isoformat(timespec='seconds')}",
+        f"- date: {datetime.datetime.now().astimezone().isoformat(timespec='seconds')}; tdyn {git_revision()}",
         f"- machine: {platform.platform()}; {cpu_name()}; {os.cpu_count()} CPUs",
-        f"- software: Python {platform.python_version()}, jax {any_result['jax']} on {any_result['device']}, "
+        f"- software: Python {platform.python_version()}, jax {first['jax']} ({first['device_kind']} backend), "
         f"numpy {np.__version__}, scipy {scipy.__version__}",
         f"- scenario: straight, {t_end:g} s at dt {dt * 1e3:g} ms = {n} steps, carrier speed "
-        f"{CARRIER_SPEED_RAD_S:g} rad/s ramped over {RAMP_S:g} s, from rest; vehicle {shown(args.vehicle)}; batches > 1 sweep body.cog_x_m over "
-        f"{COG_X_SPREAD[0]:g}-{COG_X_SPREAD[1]:g} L (batch_rollout, in_axes=(0, None, None))",
-        "",
-        "| dtype | batch | first call [s] (compile + run) | run [s] | scenario-steps/s | vs SciPy BDF |",
-        "|---|---:|---:|---:|---:|---:|",
+        f"{CARRIER_SPEED_RAD_S:g} rad/s ramped over {RAMP_S:g} s, from rest; vehicle {shown(args.vehicle)}",
+        f"- batches > 1: batch_rollout(in_axes=(0, None, None)) over a body.cog_x_m sweep of "
+        f"{COG_X_SPREAD[0]:g}-{COG_X_SPREAD[1]:g} L, batch axis sharded over the CPU devices",
     ]
-    for dtype, res in results.items():
+
+
+def throughput_table(results: list[dict], scipy_rate: float | None) -> list[str]:
+    lines = [
+        "| dtype | CPU devices | batch | first call [s] (compile + run) | run [s] (best of n) "
+        "| scenario-steps/s | vs SciPy BDF | load avg at start |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for res in results:
         for row in res["rollouts"]:
             ratio = f"{row['steps_per_s'] / scipy_rate:.2f}x" if scipy_rate else "-"
-            lines.append(f"| {dtype} | {row['batch']} | {row['first_s']:.2f} | {row['run_s']:.3f} "
-                         f"| {row['steps_per_s']:.3g} | {ratio} |")
-    if scipy_res:
-        lines += [
-            "",
-            f"SciPy solve_ivp BDF (batch 1, float64, rtol {RTOL:g}, atol {ATOL:g}) on [pose (3), dyn (6)], "
-            "jitted tdyn.derivative and jax.jacfwd Jacobian:",
-            "",
-            "| wall [s] | steps taken | RHS evals | Jacobian evals | LU decompositions | scenario-steps/s |",
-            "|---:|---:|---:|---:|---:|---:|",
-            f"| {scipy_res['wall_s']:.3f} | {scipy_res['steps']} | {scipy_res['nfev']} | {scipy_res['njev']} "
-            f"| {scipy_res['nlu']} | {scipy_rate:.3g} |",
-            "",
-            f"| front-axle torque at t = {t_end:g} s | [N m] | rel. diff vs SciPy |",
-            "|---|---:|---:|",
-            f"| SciPy BDF | {scipy_res['front_axle_torque_end_Nm']:.4f} | - |",
-        ]
-        for dtype, res in results.items():
-            T = res["rollouts"][0].get("front_axle_torque_end_Nm")
-            if T is not None:
-                lines.append(f"| tdyn {dtype}, batch 1 | {T:.4f} | {rel(T, scipy_res['front_axle_torque_end_Nm']):.2e} |")
-    big = [(d, r) for d, res in results.items() for r in res["rollouts"] if r["batch"] == 1024]
-    if big:
-        lines.append("")
-        for dtype, row in big:
-            verdict = "met" if row["steps_per_s"] >= TARGET_STEPS_PER_S else "not met"
-            lines.append(f"Target >= {TARGET_STEPS_PER_S:.0e} scenario-steps/s at batch 1024, {dtype}: "
-                         f"{row['steps_per_s']:.3g} ({verdict}).")
-    return "\n".join(lines)
+            lines.append(f"| {res['dtype']} | {res['devices']} | {row['batch']} | {row['first_s']:.2f} "
+                         f"| {row['run_s']:.3f} ({row['runs']}) | {row['steps_per_s']:.3g} | {ratio} "
+                         f"| {res['load_avg_1min']:.2f} |")
+    return lines
+
+
+def scipy_tables(results: list[dict], sp: dict, scipy_rate: float, t_end: float) -> list[str]:
+    lines = [
+        f"SciPy solve_ivp BDF (batch 1, float64, rtol {RTOL:g}, atol {ATOL:g}) on [pose (3), dyn (6)] with the "
+        "jitted tdyn.derivative and its jax.jacfwd Jacobian:",
+        "",
+        "| wall [s] (best of n) | steps taken | RHS evals | Jacobian evals | LU decompositions | scenario-steps/s |",
+        "|---:|---:|---:|---:|---:|---:|",
+        f"| {sp['wall_s']:.3f} ({sp['runs']}) | {sp['steps']} | {sp['nfev']} | {sp['njev']} | {sp['nlu']} "
+        f"| {scipy_rate:.3g} |",
+        "",
+        f"| front-axle torque at t = {t_end:g} s | [N m] | rel. diff vs SciPy |",
+        "|---|---:|---:|",
+        f"| SciPy BDF | {sp['front_axle_torque_end_Nm']:.4f} | - |",
+    ]
+    for res in results:
+        for row in res["rollouts"]:
+            if "front_axle_torque_end_Nm" in row:
+                T, T_ref = row["front_axle_torque_end_Nm"], sp["front_axle_torque_end_Nm"]
+                lines.append(f"| tdyn {res['dtype']}, batch 1 | {T:.4f} | {rel(T, T_ref):.2e} |")
+    return lines
+
+
+def target_lines(results: list[dict]) -> list[str]:
+    lines = []
+    for res in results:
+        for row in res["rollouts"]:
+            if row["batch"] == TARGET_BATCH:
+                verdict = "met" if row["steps_per_s"] >= TARGET_STEPS_PER_S else "not met"
+                lines.append(f"- {res['dtype']}, {res['devices']} CPU device(s): {row['steps_per_s']:.3g} ({verdict})")
+    if lines:
+        lines.insert(0, f"Target >= {TARGET_STEPS_PER_S:.0e} scenario-steps/s at batch {TARGET_BATCH}:")
+    return lines
+
+
+def report(args, results: list[dict]) -> str:
+    sp = next((res["scipy"] for res in results if "scipy" in res), None)
+    scipy_rate = results[0]["n_steps"] / sp["wall_s"] if sp else None
+    sections = [header(args, results[0]), throughput_table(results, scipy_rate)]
+    if sp:
+        sections.append(scipy_tables(results, sp, scipy_rate, results[0]["t_end_s"]))
+    sections.append(target_lines(results))
+    return "\n\n".join("\n".join(s) for s in sections if s)
 
 
 def main(argv=None) -> int:
@@ -267,8 +329,8 @@ def main(argv=None) -> int:
         print(json.dumps(measure(args)))
         return 0
     dtypes = ("float64", "float32") if args.dtype == "both" else (args.dtype,)
-    results = {dtype: run_worker(args, dtype) for dtype in dtypes}
-    print(report(args, results))
+    results = [run_worker(args, dtype, devices) for devices in int_list(args.devices) for dtype in dtypes]
+    print(report(args, [res for res in results if res["rollouts"]]))
     return 0
 
 

@@ -23,10 +23,15 @@ examples:
   tdyn simulate data/ewh35/vehicle.toml --steady --set body.cog_x_m=0.84 --out out/lor37
       steady state with the CoG at x_g/L = 0.3 (LoR 3:7)
   tdyn simulate data/ewh35/vehicle.toml --drive torque --motor-torque-Nm 90 --duration-s 10 --out out/t
+  tdyn simulate data/ewh35/vehicle.toml --drive hydrostatic --protocol working-cycle --stop-s 20 \
+      --duration-s 30 --out out/cycle      the seed study's working cycle (add --direct-start for no idle)
+  tdyn simulate data/ewh35/vehicle.toml --drive hydrostatic --protocol heavy-load --duration-s 40 --out out/heavy
+      grade steps that shift the motor to 80 mL/r and, with the pedal floored, open the relief valve
 
 outputs in DIR: timeseries.csv (one column per channel, units in the names), summary.json
 (front_axle_torque_Nm, rear_axle_torque_Nm, vehicle_speed_mps, per-wheel slips, loads, torques) and
-timeseries.png; with --steady: summary.json and steady.png.
+timeseries.png (and hydraulics.png for the hydrostatic drive: engine speed, displacements, pressure,
+relief flow, motor torque and speed); with --steady: summary.json and steady.png.
 """
 
 
@@ -72,14 +77,20 @@ def _load(args):
 def cmd_simulate(args) -> int:
     import jax
 
-    from tdyn import files, plots, scenario, simulate, steady, vehicle
+    from tdyn import files, hydraulics, plots, scenario, simulate, steady, vehicle
 
     params = _load(args)
+    drive = params.driveline.drive
+    if args.protocol in scenario.HYDROSTATIC_ONLY and drive != "hydrostatic":
+        raise CliError(f"--protocol {args.protocol} needs the hydrostatic drive (this run has drive {drive!r}; "
+                       "use --drive hydrostatic)")
     grade = math.atan(args.grade_pct / 100.0)
-    label = f"{Path(args.vehicle).name}, {args.protocol}, drive {params.driveline.drive}"
+    label = f"{Path(args.vehicle).name}, {args.protocol}, drive {drive}"
     out = Path(args.out)
     if args.steady:
-        inputs = scenario.constant(args.carrier_speed_rad_s, args.motor_torque_Nm, grade)
+        if args.protocol != "straight":
+            raise CliError(f"--steady solves a constant operating point; --protocol {args.protocol} varies in time")
+        inputs = scenario.constant(args.carrier_speed_rad_s, args.motor_torque_Nm, grade, pedal=args.pedal)
         try:
             state, values = steady.steady_state(params, inputs)
         except ValueError as err:
@@ -93,9 +104,14 @@ def cmd_simulate(args) -> int:
         plots.steady_bars(out / "steady.png", values, f"steady state: {label}")
     else:
         dt = float(params.sim.dt_s)
-        inputs = scenario.straight(args.duration_s, dt, args.carrier_speed_rad_s, args.motor_torque_Nm,
-                                   ramp_s=min(args.ramp_s, args.duration_s), grade_rad=grade)
-        state0 = vehicle.initial_state(params, jax.tree.map(lambda a: a[0], inputs))
+        inputs = scenario.protocol(args.protocol, args.duration_s, dt, args.carrier_speed_rad_s, args.motor_torque_Nm,
+                                   args.pedal, grade, args.ramp_s, 0.0 if args.direct_start else args.idle_s,
+                                   args.stop_s)
+        first = jax.tree.map(lambda a: a[0], inputs)
+        if args.protocol in scenario.START_STEADY:
+            state0 = steady.steady_state(params, first)[0]
+        else:
+            state0 = vehicle.initial_state(params, first)
         print(f"simulating {args.duration_s:g} s at dt = {dt * 1e3:g} ms ({inputs.grade_rad.shape[0]} steps) ...",
               file=sys.stderr, flush=True)
         t0 = time.perf_counter()
@@ -108,9 +124,15 @@ def cmd_simulate(args) -> int:
         t = np.arange(inputs.grade_rad.shape[0]) * dt
         end = {k: v[-1] for k, v in outputs.items()}
         summary = {"source": f"end of a {args.duration_s:g} s rollout", **files.summary_values(end)}
+        if "motor_displacement_m3" in outputs:
+            summary["motor_shifts"] = hydraulics.count_shifts(params.hydraulics, outputs["motor_displacement_m3"])
+            summary["peak_pressure_Pa"] = float(np.max(outputs["pressure_Pa"]))
+            summary["peak_front_axle_torque_Nm"] = float(np.max(outputs["front_axle_torque_Nm"]))
         files.write_timeseries_csv(out / "timeseries.csv", t, outputs)
         files.write_json(out / "summary.json", summary)
         plots.timeseries(out / "timeseries.png", t, outputs, label)
+        if "pressure_Pa" in outputs:
+            plots.hydraulics(out / "hydraulics.png", t, outputs, label)
     _print_summary(summary)
     print(f"wrote {out}/")
     return 0
@@ -140,8 +162,18 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Simulate one run of a vehicle: a rollout from rest, or the steady state.",
                        epilog=EPILOG_SIMULATE, formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("vehicle", help="vehicle TOML file (schema: DESIGN.md section 4)")
-    s.add_argument("--protocol", choices=["straight"], default="straight", help="test protocol (default straight)")
-    s.add_argument("--drive", choices=["speed", "torque"], help="drive source (default: the file's driveline.drive)")
+    s.add_argument("--protocol", choices=["straight", "working-cycle", "heavy-load"], default="straight",
+                   help="test protocol (default straight); working-cycle and heavy-load need the hydrostatic drive")
+    s.add_argument("--drive", choices=["speed", "torque", "hydrostatic"],
+                   help="drive source (default: the file's driveline.drive)")
+    s.add_argument("--pedal", type=_finite("--pedal", 0.0, 1.0), default=0.4,
+                   help="walking pedal 0..1 for the hydrostatic drive (default 0.4)")
+    s.add_argument("--idle-s", type=_finite("--idle-s", 0.0, 1e4), default=3.0,
+                   help="working-cycle: engine idling with the drive engaged before the pedal ramps in [s] (default 3)")
+    s.add_argument("--direct-start", action="store_true",
+                   help="working-cycle: pedal stepped at the start signal, no idle phase (the seed study's simulation)")
+    s.add_argument("--stop-s", type=_finite("--stop-s", 0.0, 1e4),
+                   help="working-cycle: time of the stop signal [s] (default: none)")
     s.add_argument("--carrier-speed-rad-s", type=_finite("--carrier-speed-rad-s", 0.0, 50.0), default=3.0,
                    help="carrier (wheel) speed command for the speed drive [rad/s] (default 3.0)")
     s.add_argument("--motor-torque-Nm", type=_finite("--motor-torque-Nm", -2000.0, 2000.0), default=0.0,

@@ -111,6 +111,49 @@ class DrivelineParams:
 
 
 @pytree_dataclass
+class HydraulicParams:
+    """Hydrostatic drive (DESIGN 3.5, 9): diesel engine with all-speed governor, speed-sensitive
+    variable pump, closed-circuit line, relief valves, two-position motor. Displacements in m^3/rev,
+    pressures in Pa: differential pressures of the closed circuit, high side minus the boost side
+    (the boost pressure itself only offsets the logged line pressure)."""
+
+    engine_idle_rpm: Array
+    engine_max_rpm: Array
+    engine_power_W: Array
+    engine_rated_rpm: Array
+    engine_peak_torque_Nm: Array
+    engine_peak_torque_rpm: Array
+    engine_droop: Array
+    engine_inertia_kg_m2: Array
+    engine_friction_Nm: Array
+    pump_displacement_m3: Array
+    pump_n0_rpm: Array
+    pump_n1_rpm: Array
+    pump_power_limit_W: Array
+    pump_swash_tau_s: Array
+    pump_eta_v: Array
+    pump_eta_hm: Array
+    cutoff_Pa: Array
+    cutoff_band_Pa: Array
+    relief_Pa: Array
+    relief_override_Pa: Array
+    boost_Pa: Array
+    motor_displacement_m3: Array
+    motor_eps_min: Array
+    motor_shift_up_Pa: Array
+    motor_shift_down_Pa: Array
+    motor_spool_tau_s: Array
+    motor_shift_tau_s: Array
+    motor_rated_rpm: Array
+    motor_eta_v: Array
+    motor_eta_hm: Array
+    line_volume_m3: Array
+    bulk_modulus_Pa: Array
+    line_leakage_m3_per_s_Pa: Array
+    bypass_m3_per_s_Pa: Array
+
+
+@pytree_dataclass
 class SimParams:
     """Integration settings: time step, slip regularisation speed, load-transfer and servo lags."""
 
@@ -126,6 +169,7 @@ class VehicleParams:
     tire: TireParams
     ground: GroundParams
     driveline: DrivelineParams
+    hydraulics: HydraulicParams
     sim: SimParams
 
 
@@ -134,6 +178,7 @@ SECTIONS = {
     "tire": TireParams,
     "ground": GroundParams,
     "driveline": DrivelineParams,
+    "hydraulics": HydraulicParams,
     "sim": SimParams,
 }
 
@@ -207,6 +252,42 @@ SCHEMA: dict[str, dict[str, Spec]] = {
         "motor_inertia_kg_m2": Spec(0.1, 0.0, 10.0, "kg m^2"),
         "overrun_width_Nm": Spec(30.0, 0.1, 1e4, "N m", doc="smoothing of the no-spin overrun switch"),
     },
+    "hydraulics": {
+        "engine_idle_rpm": Spec(800.0, 300.0, 3000.0, "rpm"),
+        "engine_max_rpm": Spec(2400.0, 500.0, 5000.0, "rpm", doc="governor setpoint at full pedal"),
+        "engine_power_W": Spec(85e3, 1e3, 1e6, "W", doc="rated power at engine_rated_rpm"),
+        "engine_rated_rpm": Spec(2400.0, 500.0, 5000.0, "rpm"),
+        "engine_peak_torque_Nm": Spec(420.0, 10.0, 1e4, "N m"),
+        "engine_peak_torque_rpm": Spec(1500.0, 300.0, 5000.0, "rpm"),
+        "engine_droop": Spec(0.08, 0.01, 0.3, doc="all-speed governor droop, 6-10 % typical"),
+        "engine_inertia_kg_m2": Spec(1.5, 0.05, 50.0, "kg m^2", doc="engine and pump"),
+        "engine_friction_Nm": Spec(20.0, 0.0, 1e3, "N m"),
+        "pump_displacement_m3": Spec(90e-6, 1e-6, 1e-3, "m^3/rev", lo_open=True),
+        "pump_n0_rpm": Spec(900.0, 0.0, 5000.0, "rpm", doc="speed-sensitive control: stroke starts"),
+        "pump_n1_rpm": Spec(1900.0, 100.0, 5000.0, "rpm", doc="speed-sensitive control: full stroke"),
+        "pump_power_limit_W": Spec(80e3, 1e3, 1e6, "W"),
+        "pump_swash_tau_s": Spec(0.1, 1e-3, 5.0, "s"),
+        "pump_eta_v": Spec(0.95, 0.5, 1.0, lo_open=True),
+        "pump_eta_hm": Spec(0.95, 0.5, 1.0, lo_open=True),
+        "cutoff_Pa": Spec(400e5, 1e6, 1e8, "Pa"),
+        "cutoff_band_Pa": Spec(30e5, 1e4, 1e7, "Pa", doc="pressure rise from start to full destroke"),
+        "relief_Pa": Spec(420e5, 1e6, 1e8, "Pa"),
+        "relief_override_Pa": Spec(20e5, 1e4, 1e7, "Pa", doc="pressure rise to pass the full pump flow"),
+        "boost_Pa": Spec(25e5, 0.0, 1e7, "Pa"),
+        "motor_displacement_m3": Spec(80e-6, 1e-6, 1e-3, "m^3/rev", lo_open=True),
+        "motor_eps_min": Spec(0.4, 0.05, 1.0, lo_open=True, doc="small displacement / full displacement"),
+        "motor_shift_up_Pa": Spec(250e5, 1e6, 1e8, "Pa"),
+        "motor_shift_down_Pa": Spec(80e5, 1e5, 1e8, "Pa"),
+        "motor_spool_tau_s": Spec(0.01, 1e-4, 1.0, "s", doc="lag of the latched shift spool state"),
+        "motor_shift_tau_s": Spec(1.0, 1e-3, 5.0, "s", doc="lag of the displacement following the spool"),
+        "motor_rated_rpm": Spec(3900.0, 100.0, 1e4, "rpm"),
+        "motor_eta_v": Spec(0.95, 0.5, 1.0, lo_open=True),
+        "motor_eta_hm": Spec(0.95, 0.5, 1.0, lo_open=True),
+        "line_volume_m3": Spec(1.5e-3, 1e-5, 0.1, "m^3"),
+        "bulk_modulus_Pa": Spec(1.2e9, 1e8, 1e10, "Pa"),
+        "line_leakage_m3_per_s_Pa": Spec(1e-12, 0.0, 1e-8, "m^3/(s Pa)", doc="external leakage"),
+        "bypass_m3_per_s_Pa": Spec(1e-8, 1e-11, 1e-5, "m^3/(s Pa)", doc="towing bypass, when open"),
+    },
     "sim": {
         "dt_s": Spec(0.002, 1e-5, 0.05, "s"),
         "v_eps_mps": Spec(0.05, 1e-3, 1.0, "m/s"),
@@ -239,7 +320,7 @@ CHOICES = {
     ("ground", "type"): ("hard", "bekker"),
     ("driveline", "axle_diff"): ("nospin", "locked", "open"),
     ("driveline", "centre"): ("rigid", "open"),
-    ("driveline", "drive"): ("speed", "torque"),
+    ("driveline", "drive"): ("speed", "torque", "hydrostatic"),
 }
 BEKKER_ONLY = ("n", "k_c_N_per_m_n1", "k_phi_N_per_m_n2")
 
@@ -297,10 +378,31 @@ def _cross_checks(where: str, s: dict[str, dict]) -> None:
         raise ParamError(
             f"{where}: tire.section_height_m = {t['section_height_m']:g} must be below tire.r0_m = {t['r0_m']:g} m"
         )
+    _hydraulic_checks(where, s["hydraulics"])
     if g["type"] == "hard":
         for key in BEKKER_ONLY:
             if key in s["_given_ground"]:
                 raise ParamError(f"{where}: ground.{key} applies only to ground.type = 'bekker' (this file has 'hard')")
+
+
+def _hydraulic_checks(where: str, h: dict) -> None:
+    """The relations DESIGN 3.5 needs: a motor shift without chatter, a relief above the cut-off."""
+    up, dn, eps = h["motor_shift_up_Pa"], h["motor_shift_down_Pa"], h["motor_eps_min"]
+    if not dn < eps * up:
+        raise ParamError(
+            f"{where}: hydraulics.motor_shift_down_Pa = {dn:g} must be below motor_eps_min * motor_shift_up_Pa "
+            f"= {eps * up:g} Pa, or the motor shift chatters (after a shift up the pressure falls to eps_min*p_up)"
+        )
+    if not h["relief_Pa"] > h["cutoff_Pa"]:
+        raise ParamError(
+            f"{where}: hydraulics.relief_Pa = {h['relief_Pa']:g} must be above hydraulics.cutoff_Pa = {h['cutoff_Pa']:g} Pa"
+        )
+    if not h["pump_n1_rpm"] > h["pump_n0_rpm"]:
+        raise ParamError(f"{where}: hydraulics.pump_n1_rpm = {h['pump_n1_rpm']:g} must be above pump_n0_rpm = {h['pump_n0_rpm']:g} rpm")
+    if not h["engine_max_rpm"] > h["engine_idle_rpm"]:
+        raise ParamError(
+            f"{where}: hydraulics.engine_max_rpm = {h['engine_max_rpm']:g} must be above engine_idle_rpm = {h['engine_idle_rpm']:g} rpm"
+        )
 
 
 def derived_k_z(tire: dict) -> float:
@@ -361,6 +463,7 @@ def from_dict(raw: dict, where: str = "<vehicle>") -> VehicleParams:
         tire=build(TireParams, s["tire"]),
         ground=build(GroundParams, s["ground"]),
         driveline=build(DrivelineParams, s["driveline"]),
+        hydraulics=build(HydraulicParams, s["hydraulics"]),
         sim=build(SimParams, s["sim"]),
     )
 

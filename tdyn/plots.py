@@ -60,3 +60,34 @@ def steady_bars(path: str | Path, values: dict, title: str) -> None:
         a.axhline(0.0, color="k", lw=0.6)
     fig.suptitle(title)
     save(fig, path)
+
+
+def hydraulics(path: str | Path, time_s, outputs: dict, title: str) -> None:
+    """Six panels of the hydrostatic drive: engine speed, displacements, line pressure, relief flow,
+    motor torque and speed, axle torques."""
+    t = np.asarray(time_s)
+    o = {k: np.asarray(v) for k, v in outputs.items()}
+    fig, ax = plt.subplots(3, 2, figsize=(12, 9), sharex=True)
+    ax[0, 0].plot(t, o["engine_speed_rpm"])
+    ax[0, 0].set_ylabel("engine speed [rpm]")
+    ax[0, 1].plot(t, o["pump_displacement_m3"] * 1e6, label="pump")
+    ax[0, 1].plot(t, o["motor_displacement_m3"] * 1e6, label="motor")
+    ax[0, 1].set_ylabel("displacement [cm^3/rev]")
+    ax[1, 0].plot(t, o["pressure_Pa"] / 1e5, label="drive line")
+    ax[1, 0].set_ylabel("pressure [bar]")
+    ax[1, 1].plot(t, o["relief_flow_m3_s"] * 6e4)
+    ax[1, 1].set_ylabel("relief flow [L/min]")
+    ax[2, 0].plot(t, o["motor_torque_Nm"], label="torque [N m]")
+    ax[2, 0].plot(t, o["motor_speed_rad_s"], label="speed [rad/s]")
+    ax[2, 0].set_ylabel("motor")
+    ax[2, 1].plot(t, o["front_axle_torque_Nm"], label="front axle")
+    ax[2, 1].plot(t, o["rear_axle_torque_Nm"], label="rear axle")
+    ax[2, 1].set_ylabel("propeller-shaft torque [N m]")
+    for a in ax[2]:
+        a.set_xlabel("time [s]")
+    for a in ax.flat:
+        a.grid(alpha=0.3)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(loc="best", fontsize=8)
+    fig.suptitle(title)
+    save(fig, path)

@@ -1,7 +1,9 @@
 """Driver inputs over time and the test protocols (DESIGN 2, 7).
 
 `Inputs` holds one time step; a scenario is an `Inputs` whose leaves have a leading time axis [N],
-scanned by `simulate.rollout`. Protocols are plain functions that build such arrays.
+scanned by `simulate.rollout`. Protocols are plain functions of concrete numbers that build such
+arrays; which inputs matter depends on the drive source (speed: carrier_speed_rad_s; torque:
+motor_torque_Nm; hydrostatic: pedal, drive_enable, motor_large, bypass).
 """
 
 from __future__ import annotations
@@ -18,26 +20,41 @@ class Inputs:
     """Driver and environment inputs at one instant.
 
     steer_rad: steer angle of each wheel [4] (FL, FR, RL, RR), positive to the left.
-    carrier_speed_rad_s: carrier (mean wheel) speed command for the "speed" drive.
-    motor_torque_Nm: motor shaft torque for the "torque" drive.
+    carrier_speed_rad_s: carrier (mean wheel) speed command of the "speed" drive.
+    motor_torque_Nm: motor shaft torque of the "torque" drive.
     grade_rad: uphill road grade along the heading.
+    pedal: walking pedal 0..1 (engine speed setpoint, "hydrostatic" drive).
+    drive_enable: 1 after the start signal, 0 after the stop signal (pump to neutral).
+    motor_large: 1 holds the motor at full displacement (80 mL/r), 0 lets it shift with pressure.
+    bypass: 1 opens the towing bypass (the motor turns freely, no drive torque).
     """
 
     steer_rad: jax.Array
     carrier_speed_rad_s: jax.Array
     motor_torque_Nm: jax.Array
     grade_rad: jax.Array
+    pedal: jax.Array
+    drive_enable: jax.Array
+    motor_large: jax.Array
+    bypass: jax.Array
 
 
-def constant(carrier_speed_rad_s=0.0, motor_torque_Nm=0.0, grade_rad=0.0, steer_rad=(0.0, 0.0, 0.0, 0.0)) -> Inputs:
-    """Inputs of one instant (used for steady states and as a template)."""
+def _inputs(N=None, steer_rad=0.0, carrier_speed_rad_s=0.0, motor_torque_Nm=0.0, grade_rad=0.0, pedal=0.0,
+            drive_enable=1.0, motor_large=0.0, bypass=0.0) -> Inputs:
     f = jnp.result_type(float)
-    return Inputs(
-        steer_rad=jnp.asarray(steer_rad, f),
-        carrier_speed_rad_s=jnp.asarray(carrier_speed_rad_s, f),
-        motor_torque_Nm=jnp.asarray(motor_torque_Nm, f),
-        grade_rad=jnp.asarray(grade_rad, f),
-    )
+    shape = () if N is None else (N,)
+    arr = lambda v: jnp.broadcast_to(jnp.asarray(v, f), shape)
+    steer = jnp.broadcast_to(jnp.asarray(steer_rad, f), shape + (4,))
+    return Inputs(steer_rad=steer, carrier_speed_rad_s=arr(carrier_speed_rad_s), motor_torque_Nm=arr(motor_torque_Nm),
+                  grade_rad=arr(grade_rad), pedal=arr(pedal), drive_enable=arr(drive_enable),
+                  motor_large=arr(motor_large), bypass=arr(bypass))
+
+
+def constant(carrier_speed_rad_s=0.0, motor_torque_Nm=0.0, grade_rad=0.0, steer_rad=(0.0, 0.0, 0.0, 0.0),
+             pedal=0.0, drive_enable=1.0, motor_large=0.0, bypass=0.0) -> Inputs:
+    """Inputs of one instant (used for steady states and as a template)."""
+    return _inputs(None, steer_rad, carrier_speed_rad_s, motor_torque_Nm, grade_rad, pedal, drive_enable,
+                   motor_large, bypass)
 
 
 def smoothstep(x):
@@ -50,19 +67,81 @@ def n_steps(duration_s: float, dt_s: float) -> int:
     return int(round(duration_s / dt_s))
 
 
+def times(duration_s: float, dt_s: float) -> np.ndarray:
+    return np.arange(n_steps(duration_s, dt_s)) * dt_s
+
+
+def ramp(t, start_s: float, length_s: float):
+    """0 before start_s, smoothstep to 1 over length_s, 1 after (a step when length_s is 0)."""
+    if length_s <= 0:
+        return (t >= start_s).astype(float)
+    return smoothstep((t - start_s) / length_s)
+
+
 def straight(duration_s: float, dt_s: float, carrier_speed_rad_s=3.0, motor_torque_Nm=0.0,
-             ramp_s: float = 2.0, grade_rad: float = 0.0) -> Inputs:
-    """Straight run: steer 0; the speed (or torque) command ramps from 0 over ramp_s, then holds.
+             ramp_s: float = 2.0, grade_rad: float = 0.0, pedal: float = 0.4, motor_large: float = 0.0) -> Inputs:
+    """Straight run: steer 0; the speed, torque or pedal command ramps from 0 over ramp_s, then holds.
 
     Returns Inputs with leaves of shape [N] (N = duration_s / dt_s), steer [N, 4].
     """
-    N = n_steps(duration_s, dt_s)
-    t = np.arange(N) * dt_s
-    ramp = smoothstep(t / ramp_s) if ramp_s > 0 else np.ones(N)
-    f = jnp.result_type(float)
-    return Inputs(
-        steer_rad=jnp.zeros((N, 4), f),
-        carrier_speed_rad_s=jnp.asarray(carrier_speed_rad_s * ramp, f),
-        motor_torque_Nm=jnp.asarray(motor_torque_Nm * ramp, f),
-        grade_rad=jnp.full((N,), grade_rad, f),
-    )
+    t = times(duration_s, dt_s)
+    r = ramp(t, 0.0, ramp_s)
+    return _inputs(t.size, 0.0, carrier_speed_rad_s * r, motor_torque_Nm * r, grade_rad, pedal * r, 1.0, motor_large)
+
+
+def working_cycle(duration_s: float, dt_s: float, pedal: float = 0.4, idle_s: float = 3.0, ramp_s: float = 3.0,
+                  stop_s: float | None = None) -> Inputs:
+    """The seed study's working cycle (hydrostatic drive): start signal at t = 0 with the engine idling,
+    2nd gear, motor held at full displacement (80 mL/r), the walking pedal ramping to `pedal` after an
+    idle phase of idle_s over ramp_s, and the stop signal at stop_s (pump to neutral, pedal released).
+
+    idle_s = ramp_s = 0 is the direct start of the seed study's simulation (pedal stepped at the
+    start signal); an idle phase first is what its test vehicle did.
+    """
+    t = times(duration_s, dt_s)
+    stop_s = duration_s if stop_s is None else stop_s
+    running = (t < stop_s).astype(float)
+    return _inputs(t.size, pedal=pedal * ramp(t, idle_s, ramp_s) * running, drive_enable=running, motor_large=1.0)
+
+
+def _steps(t, levels, step_times_s, ramp_s):
+    """A signal that moves to levels[k] at step_times_s[k], each step smoothed over ramp_s."""
+    out = np.full_like(t, levels[0], dtype=float)
+    for prev, level, t0 in zip(levels[:-1], levels[1:], step_times_s[1:]):
+        out = out + (level - prev) * ramp(t, t0, ramp_s)
+    return out
+
+
+def heavy_load(duration_s: float, dt_s: float, grades_pct=(0.0, 8.0, 20.0, 0.0), pedals=(0.3, 0.3, 1.0, 0.0),
+               step_times_s=(0.0, 2.0, 15.0, 30.0), ramp_s: float = 1.0) -> Inputs:
+    """Heavy load (hydrostatic drive, motor shifting with pressure), meant to start from the steady
+    state of its first instant (cruising on the level at small motor displacement). The uphill grade
+    and the pedal step together through grades_pct and pedals at step_times_s (each step smoothed over
+    ramp_s): a moderate grade shifts the motor to full displacement; a grade beyond the drive's torque
+    with the pedal floored stalls the machine against the pressure cut-off, where the pump, held at
+    high engine speed, keeps stroking until the relief valve opens; back on the level with the pedal
+    released the pressure falls below the shift-down pressure. Returns Inputs [N]."""
+    t = times(duration_s, dt_s)
+    grade = np.arctan(_steps(t, grades_pct, step_times_s, ramp_s) / 100.0)
+    pedal = _steps(t, pedals, step_times_s, ramp_s)
+    return _inputs(t.size, grade_rad=grade, pedal=pedal, drive_enable=1.0, motor_large=0.0)
+
+
+PROTOCOLS = ("straight", "working-cycle", "heavy-load")
+HYDROSTATIC_ONLY = ("working-cycle", "heavy-load")
+# Protocols that start from the steady state of their first instant rather than from rest.
+START_STEADY = ("heavy-load",)
+
+
+def protocol(name: str, duration_s: float, dt_s: float, carrier_speed_rad_s=3.0, motor_torque_Nm=0.0,
+             pedal=0.4, grade_rad=0.0, ramp_s=2.0, idle_s=3.0, stop_s=None) -> Inputs:
+    """The inputs of a named protocol (PROTOCOLS) over duration_s at time step dt_s."""
+    if name == "straight":
+        return straight(duration_s, dt_s, carrier_speed_rad_s, motor_torque_Nm, ramp_s=min(ramp_s, duration_s),
+                        grade_rad=grade_rad, pedal=pedal)
+    if name == "working-cycle":
+        return working_cycle(duration_s, dt_s, pedal=pedal, idle_s=idle_s, ramp_s=ramp_s if idle_s > 0 else 0.0,
+                             stop_s=stop_s)
+    if name == "heavy-load":
+        return heavy_load(duration_s, dt_s)
+    raise ValueError(f"unknown protocol {name!r}; known: {', '.join(PROTOCOLS)}")

@@ -8,11 +8,14 @@ correction shrinks), run for a fixed number of iterations so it is jit/vmap clea
 the root with respect to the parameters come from the implicit-function theorem via
 `jax.lax.custom_root`, not from unrolling the iterations:  dz*/dp = -(df/dz)^-1 df/dp.
 
-A steady state needs a drive that fixes the speed: the "speed" source does; a prescribed motor
-torque on hard ground does not (the speed then grows or falls without bound), and is refused.
+A steady state needs a drive that fixes the speed: the "speed" source and the hydrostatic drive (its
+pump flow) do; a prescribed motor torque on hard ground does not (the speed then grows or falls
+without bound), and is refused. Each drive source supplies its own initial guess.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -21,11 +24,11 @@ from jax.flatten_util import ravel_pytree
 from tdyn.params import VehicleParams
 from tdyn.scenario import Inputs
 from tdyn.simulate import _solve
-from tdyn.vehicle import State, derivative, initial_state, static_rolling_radius
+from tdyn import loads
+from tdyn.vehicle import State, derivative, drive_source, initial_state, static_rolling_radius
 
 NEWTON_ITERATIONS = 30
 STEP_LENGTHS = 2.0 ** -jnp.arange(12)  # damping factors tried at each iteration, all in parallel
-SPEED_FIXING_DRIVES = ("speed",)
 
 
 def _rates(params, pose, unravel, inputs):
@@ -54,26 +57,34 @@ def newton(f, z0, iterations=NEWTON_ITERATIONS):
 
 
 def _steady(params: VehicleParams, inputs: Inputs):
-    if params.driveline.drive not in SPEED_FIXING_DRIVES:
+    src = drive_source(params)
+    if src.steady_guess is None:
         raise ValueError(
-            f"a steady state needs a drive that fixes the speed ({', '.join(SPEED_FIXING_DRIVES)}); "
+            f"a steady state needs a drive that fixes the speed (speed, hydrostatic); "
             f"driveline.drive = {params.driveline.drive!r} does not"
         )
-    speed = inputs.carrier_speed_rad_s * static_rolling_radius(params, inputs)
-    guess = initial_state(params, inputs, speed_mps=speed)
+    mp = loads.mass_properties(params.body)
+    r_e = static_rolling_radius(params, inputs)
+    resistance = mp.m * loads.G * (params.ground.f_r * jnp.cos(inputs.grade_rad) + jnp.sin(inputs.grade_rad))
+    omega_c, drive_states = src.steady_guess(params, inputs, resistance * r_e)
+    guess = initial_state(params, inputs, speed_mps=omega_c * r_e)
+    guess = State(pose=guess.pose, dyn=dataclasses.replace(guess.dyn, drive=drive_states))
     z0, unravel = ravel_pytree(guess.dyn)
     f = _rates(params, guess.pose, unravel, inputs)
     tangent = lambda g, y: jnp.linalg.solve(jax.jacfwd(g)(y), y)
     z = jax.lax.custom_root(f, z0, lambda fun, x0: newton(fun, x0), tangent)
     state = State(pose=guess.pose, dyn=unravel(z))
     _, rates, outputs = derivative(params, state, inputs)
-    outputs = {**outputs, "steady_residual": jnp.sqrt(jnp.sum(ravel_pytree(rates)[0] ** 2))}
+    correction = _solve(jax.jacfwd(f)(z), -ravel_pytree(rates)[0])
+    residual = jnp.max(jnp.abs(correction) / jnp.maximum(jnp.abs(z), 1.0))
+    outputs = {**outputs, "steady_residual": jax.lax.stop_gradient(residual)}
     return state, outputs
 
 
 steady_state = jax.jit(_steady)
 steady_state.__doc__ = """Steady operating point for constant inputs (one instant, no time axis).
 
-Returns (state, outputs): outputs as logged by a rollout, plus "steady_residual", the norm of the
-rates at the returned state. Differentiable in params by the implicit-function theorem.
+Returns (state, outputs): outputs as logged by a rollout, plus "steady_residual", the size of a
+further Newton correction relative to each state (max_i |dz_i| / max(|z_i|, 1)): below 1e-9 when
+converged. Differentiable in params by the implicit-function theorem.
 """

@@ -9,7 +9,8 @@ Drive sources share one interface: given the carrier speed, the load torque the 
 carrier and the carrier inertia, a source returns the drive torque at the carrier, the rates of its
 own states and its outputs. "speed" is an ideal speed source (a stiff first-order servo on the
 commanded carrier speed, so the carrier speed follows the command with lag tau_s and equals it in a
-steady state); "torque" applies the commanded motor torque through the gearbox.
+steady state); "torque" applies the commanded motor torque through the gearbox; "hydrostatic" is the
+engine, pump, line and motor of hydraulics.py.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import jax.numpy as jnp
 
 from tdyn import driveline as dl
 from tdyn import ground as gr
+from tdyn import hydraulics
 from tdyn import loads
 from tdyn import tire as tr
 from tdyn.params import VehicleParams, pytree_dataclass
@@ -57,6 +59,7 @@ class DriveSource(NamedTuple):
     n_states: int
     init: Callable  # (params, inputs) -> states [n_d]
     carrier: Callable  # (params, states, omega_c, load_torque, inertia, inputs) -> DriveOut
+    steady_guess: Callable | None  # (params, inputs, load_torque) -> (omega_c, states); None: no steady state
 
 
 def _speed_carrier(params, s, omega_c, load_torque, inertia, inputs):
@@ -74,9 +77,19 @@ def _no_states(params, inputs):
     return jnp.zeros((0,), jnp.result_type(float))
 
 
+def _speed_guess(params, inputs, load_torque):
+    return inputs.carrier_speed_rad_s, _no_states(params, inputs)
+
+
+def _hydrostatic_carrier(params, s, omega_c, load_torque, inertia, inputs):
+    return DriveOut(*hydraulics.drive(params, s, omega_c, load_torque, inertia, inputs))
+
+
 DRIVES: dict[str, DriveSource] = {
-    "speed": DriveSource(0, _no_states, _speed_carrier),
-    "torque": DriveSource(0, _no_states, _torque_carrier),
+    "speed": DriveSource(0, _no_states, _speed_carrier, _speed_guess),
+    "torque": DriveSource(0, _no_states, _torque_carrier, None),
+    "hydrostatic": DriveSource(hydraulics.N_STATES, hydraulics.initial_states, _hydrostatic_carrier,
+                               hydraulics.steady_guess),
 }
 
 

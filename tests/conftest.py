@@ -80,3 +80,11 @@ def tmp_vehicle(tmp_path):
         return write_toml(tmp_path / (name or f"vehicle_{next(counter)}.toml"), raw)
 
     return make
+
+
+def reference_vehicle(drive: str = "speed"):
+    """The reference vehicle (data/ewh35) with a chosen drive source: physics tests of the tire-ground
+    chain use the prescribed-speed drive, so they do not depend on the hydraulics."""
+    import tdyn
+
+    return tdyn.load_vehicle(VEHICLE, [("driveline.drive", drive)])

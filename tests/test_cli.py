@@ -45,17 +45,18 @@ def simulate(vehicle, out: Path, *extra: str) -> dict:
 
 @pytest.fixture(scope="module")
 def steady_default(tmp_path_factory):
-    return simulate(VEHICLE, tmp_path_factory.mktemp("steady") / "default", "--steady")
+    return simulate(VEHICLE, tmp_path_factory.mktemp("steady") / "default", "--steady", "--drive", "speed")
 
 
 @pytest.fixture(scope="module")
 def steady_front_cog(tmp_path_factory):
-    return simulate(VEHICLE, tmp_path_factory.mktemp("steady") / "lor37", "--steady", "--set", "body.cog_x_m=0.84")
+    return simulate(VEHICLE, tmp_path_factory.mktemp("steady") / "lor37", "--steady", "--drive", "speed",
+                    "--set", "body.cog_x_m=0.84")
 
 
 @pytest.fixture(scope="module")
 def rollout_3s(tmp_path_factory):
-    return simulate(VEHICLE, tmp_path_factory.mktemp("rollout") / "run", "--duration-s", "3")
+    return simulate(VEHICLE, tmp_path_factory.mktemp("rollout") / "run", "--duration-s", "3", "--drive", "speed")
 
 
 # --- refusals: exit 2, one line on stderr, nothing written ------------------------------------------

@@ -1,7 +1,6 @@
 """Driveline kinematics, efficiencies and the no-spin lock (DESIGN 3.4)."""
 
 import dataclasses
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -9,9 +8,10 @@ import pytest
 from jax.test_util import check_grads
 
 import tdyn
+from conftest import reference_vehicle
 from tdyn import driveline as dl
 
-REF = tdyn.load_vehicle(Path(__file__).parents[1] / "data/ewh35/vehicle.toml")
+REF = reference_vehicle()
 W_T = 30.0
 
 

@@ -2,7 +2,6 @@
 
 import dataclasses
 import math
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -12,10 +11,11 @@ from jax.test_util import check_grads
 from scipy import integrate
 
 import tdyn
+from conftest import reference_vehicle
 from tdyn import ground as gr
 from tdyn import tire as tr
 
-REF = tdyn.load_vehicle(Path(__file__).parents[1] / "data/ewh35/vehicle.toml")
+REF = reference_vehicle()
 GROUND, TIRE = REF.ground, REF.tire
 CONTACT = tr.contact(TIRE, 39000.0)
 # LETE sand (Wong's table; DESIGN 9).

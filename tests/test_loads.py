@@ -1,7 +1,6 @@
 """Mass properties and wheel loads (DESIGN 3.3)."""
 
 import dataclasses
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -9,9 +8,10 @@ import pytest
 from jax.test_util import check_grads
 
 import tdyn
+from conftest import reference_vehicle
 from tdyn import loads
 
-REF = tdyn.load_vehicle(Path(__file__).parents[1] / "data/ewh35/vehicle.toml")
+REF = reference_vehicle()
 
 
 def with_block(body, mass=600.0, x=2.6, y=0.0, h=1.2):

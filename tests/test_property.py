@@ -2,7 +2,6 @@
 DESIGN section 9, for steady states and rollouts from rest, on every differential variant."""
 
 import dataclasses
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -10,10 +9,11 @@ import numpy as np
 import pytest
 
 import tdyn
+from conftest import reference_vehicle
 from tdyn import scenario
 from tdyn.params import CLASS_RANGES
 
-REF = tdyn.load_vehicle(Path(__file__).parents[1] / "data/ewh35/vehicle.toml")
+REF = reference_vehicle()
 N = 24
 
 

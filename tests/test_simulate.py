@@ -1,7 +1,6 @@
 """Rollouts: agreement with the steady state, time-step convergence, gradients, no retrace, batching."""
 
 import dataclasses
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -9,9 +8,10 @@ import numpy as np
 import pytest
 
 import tdyn
+from conftest import reference_vehicle
 from tdyn import scenario, simulate
 
-REF = tdyn.load_vehicle(Path(__file__).parents[1] / "data/ewh35/vehicle.toml")
+REF = reference_vehicle()
 FIELDS = ("ground.K_m", "tire.k_z_N_per_m", "tire.eta_r", "body.cog_x_m")
 KEYS = ("front_axle_torque_Nm", "rear_axle_torque_Nm", "vehicle_speed_mps")
 

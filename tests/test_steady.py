@@ -1,7 +1,6 @@
 """Steady straight operating points (DESIGN 3.8) and the seed study's qualitative LoR finding (DESIGN 1)."""
 
 import dataclasses
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -9,9 +8,10 @@ import numpy as np
 import pytest
 
 import tdyn
+from conftest import reference_vehicle
 from tdyn import scenario
 
-REF = tdyn.load_vehicle(Path(__file__).parents[1] / "data/ewh35/vehicle.toml")
+REF = reference_vehicle()
 U = scenario.constant(carrier_speed_rad_s=3.0)
 FIELDS = ("ground.K_m", "tire.k_z_N_per_m", "tire.eta_r", "body.cog_x_m")
 

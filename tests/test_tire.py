@@ -1,7 +1,6 @@
 """Tire geometry under load (DESIGN 3.1)."""
 
 import math
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -10,9 +9,10 @@ import pytest
 from jax.test_util import check_grads
 
 import tdyn
+from conftest import reference_vehicle
 from tdyn import tire as tr
 
-REF = tdyn.load_vehicle(Path(__file__).parents[1] / "data/ewh35/vehicle.toml")
+REF = reference_vehicle()
 T = REF.tire
 
 

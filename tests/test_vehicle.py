@@ -1,7 +1,6 @@
 """The planar vehicle's derivative: balances, symmetry, and finiteness at the singular points (DESIGN 3.6, 8)."""
 
 import dataclasses
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -11,9 +10,10 @@ from jax.flatten_util import ravel_pytree
 from jax.test_util import check_grads
 
 import tdyn
+from conftest import reference_vehicle
 from tdyn import scenario, vehicle
 
-REF = tdyn.load_vehicle(Path(__file__).parents[1] / "data/ewh35/vehicle.toml")
+REF = reference_vehicle()
 VARIANTS = [("nospin", "rigid"), ("locked", "rigid"), ("open", "open")]
 
 
