@@ -3,8 +3,10 @@
     python benchmarks/rollout.py [--quick] [--batch 1,64,1024] [--duration-s 10] [--dt-s 0.002]
                                  [--dtype float32|float64|both] [--devices 1,2]
 
-What is measured, on the reference vehicle (data/ewh35/vehicle.toml) driving the "straight" protocol
-(carrier speed ramped to 3 rad/s over 2 s, then held) from rest:
+What is measured, on the reference vehicle (data/ewh35/vehicle.toml, with the drive source it names)
+driving the "straight" protocol from rest: `tdyn.scenario.straight(duration, dt,
+carrier_speed_rad_s=3.0, ramp_s=2.0)`, whose commands (carrier speed, motor torque, pedal) ramp up
+over 2 s and then hold:
 
 - tdyn: `tdyn.rollout` at batch 1 and `tdyn.batch_rollout(params, state0, inputs, in_axes=(0, None,
   None))` at larger batches, where the batch is a design sweep: body.cog_x_m spread evenly over
@@ -20,11 +22,13 @@ What is measured, on the reference vehicle (data/ewh35/vehicle.toml) driving the
 - SciPy: `solve_ivp(method="BDF", rtol=1e-6, atol=1e-8)` at batch 1 over the same horizon, on the full
   state vector [pose (x, y, psi), dyn] flattened with ravel_pytree: the RHS is `tdyn.derivative` and
   the Jacobian its `jax.jacfwd`, both jitted (parameters closed over as constants, compiled before
-  the clock starts), with the same smoothstep speed ramp evaluated at SciPy's t. Its equivalent
+  the clock starts). The inputs at SciPy's t are the protocol's own: straight() moves every command
+  from its value at rest to its held value along smoothstep(t / ramp_s), rebuilt here from those two
+  instants and checked against the scenario arrays (tdyn holds each sample over its step). Its equivalent
   throughput is N / wall time (the steps of dt that tdyn takes over the same horizon), wall time
   again the fastest of the calls that fit in about 2 s. SciPy always runs in float64, on one device.
 - Agreement: the front-axle torque at the end of the horizon, evaluated by `tdyn.derivative` at each
-  integrator's final state, SciPy against tdyn at batch 1.
+  integrator's final state with the same inputs, SciPy against tdyn at batch 1.
 
 Each (dtype, device count) runs in its own subprocess (this script with --worker): float64 needs
 jax_enable_x64 set before any array exists, float32 needs it off, and the device count is fixed when
@@ -108,18 +112,35 @@ def best_of(call) -> tuple[float, int, object]:
     return min(times), len(times), result
 
 
-def speed_at(t: float) -> float:
-    """The straight protocol's carrier-speed command at time t (the ramp of tdyn.scenario.straight)."""
-    return CARRIER_SPEED_RAD_S * float(tdyn.scenario.smoothstep(t / RAMP_S))
+def first(inputs):
+    return jax.tree.map(lambda a: a[0], inputs)
 
 
-def inputs_at(t: float) -> tdyn.Inputs:
-    return tdyn.scenario.constant(carrier_speed_rad_s=speed_at(t))
+def ramp_at(t: float) -> float:
+    """The straight protocol's ramp fraction at time t [s] (0 at rest, 1 once held)."""
+    return float(tdyn.scenario.smoothstep(t / RAMP_S))
 
 
-def front_axle_torque(params, state, t: float) -> float:
-    """Front-axle (propeller-shaft) torque [N m] of a state at time t."""
-    return float(tdyn.derivative(params, state, inputs_at(t))[2]["front_axle_torque_Nm"])
+def straight_inputs(dt: float):
+    """r -> the straight protocol's Inputs at ramp fraction r (jit-compatible in r): each command
+    moves from its value at rest (ramp_s = RAMP_S, t = 0) to its held value (ramp_s = 0)."""
+    at_rest = first(tdyn.scenario.straight(dt, dt, carrier_speed_rad_s=CARRIER_SPEED_RAD_S, ramp_s=RAMP_S))
+    held = first(tdyn.scenario.straight(dt, dt, carrier_speed_rad_s=CARRIER_SPEED_RAD_S, ramp_s=0.0))
+    return lambda r: jax.tree.map(lambda a, b: a + (b - a) * r, at_rest, held)
+
+
+def check_inputs(inputs, inputs_of, dt: float) -> None:
+    """Refuse to run if inputs_of(ramp_at(k dt)) is not the scenario array's sample k."""
+    t = np.arange(inputs.grade_rad.shape[0]) * dt
+    rebuilt = jax.vmap(inputs_of)(jnp.asarray(tdyn.scenario.smoothstep(t / RAMP_S)))
+    for a, b in zip(jax.tree.leaves(inputs), jax.tree.leaves(rebuilt), strict=True):
+        if not np.allclose(a, b, rtol=1e-5, atol=1e-6):
+            raise RuntimeError("the straight protocol is no longer one smoothstep ramp: update straight_inputs")
+
+
+def front_axle_torque(params, state, inputs) -> float:
+    """Front-axle (propeller-shaft) torque [N m] of a state under the inputs of one instant."""
+    return float(tdyn.derivative(params, state, inputs)[2]["front_axle_torque_Nm"])
 
 
 def cog_sweep(params, batch: int):
@@ -133,8 +154,9 @@ def cog_sweep(params, batch: int):
     return jax.device_put(swept, NamedSharding(mesh, PartitionSpec("batch")))
 
 
-def time_rollout(params, state0, inputs, batch: int) -> dict:
-    """First-call and best later-call times of one batch size, and the batch-1 end torque."""
+def time_rollout(params, state0, inputs, batch: int, end_inputs) -> dict:
+    """First-call and best later-call times of one batch size, and at batch 1 the front-axle torque of
+    the final state under end_inputs."""
     if batch == 1:
         def call():
             return tdyn.rollout(params, state0, inputs)
@@ -149,25 +171,26 @@ def time_rollout(params, state0, inputs, batch: int) -> dict:
     n = inputs.grade_rad.shape[0]
     row = {"batch": batch, "first_s": first_s, "run_s": run_s, "runs": runs, "steps_per_s": batch * n / run_s}
     if batch == 1:
-        row["front_axle_torque_end_Nm"] = front_axle_torque(params, final, n * float(params.sim.dt_s))
+        row["front_axle_torque_end_Nm"] = front_axle_torque(params, final, end_inputs)
     return row
 
 
-def time_scipy(params, state0, t_end: float) -> dict:
+def time_scipy(params, state0, inputs_of, t_end: float) -> dict:
     """solve_ivp BDF on [pose, dyn] with the jitted tdyn derivative and its forward-mode Jacobian."""
     y0, unravel = ravel_pytree(state0)
 
-    def rhs(y, speed):
-        pose_rate, rates, _ = tdyn.derivative(params, unravel(y), tdyn.scenario.constant(carrier_speed_rad_s=speed))
+    def rhs(y, r):
+        pose_rate, rates, _ = tdyn.derivative(params, unravel(y), inputs_of(r))
         return ravel_pytree(tdyn.State(pose=pose_rate, dyn=rates))[0]
 
     rhs_jit, jac_jit = jax.jit(rhs), jax.jit(jax.jacfwd(rhs))
 
+    # ramp_at returns a Python float: numpy scalars (SciPy's t) dispatch ~100x slower in JAX.
     def fun(t, y):
-        return np.asarray(rhs_jit(y, speed_at(t)))
+        return np.asarray(rhs_jit(y, ramp_at(t)))
 
     def jac(t, y):
-        return np.asarray(jac_jit(y, speed_at(t)))
+        return np.asarray(jac_jit(y, ramp_at(t)))
 
     y0 = np.asarray(y0)
     fun(0.0, y0), jac(0.0, y0)  # compile before the clock starts
@@ -176,7 +199,8 @@ def time_scipy(params, state0, t_end: float) -> dict:
         raise RuntimeError(f"solve_ivp BDF failed: {sol.message}")
     final = unravel(jnp.asarray(sol.y[:, -1]))
     return {"wall_s": wall_s, "runs": runs, "nfev": int(sol.nfev), "njev": int(sol.njev), "nlu": int(sol.nlu),
-            "steps": len(sol.t) - 1, "front_axle_torque_end_Nm": front_axle_torque(params, final, t_end)}
+            "steps": len(sol.t) - 1, "n_states": int(y0.size),
+            "front_axle_torque_end_Nm": front_axle_torque(params, final, inputs_of(ramp_at(t_end)))}
 
 
 def measure(args) -> dict:
@@ -191,16 +215,19 @@ def measure(args) -> dict:
     dt = float(params.sim.dt_s)
     inputs = tdyn.scenario.straight(args.duration_s, dt, carrier_speed_rad_s=CARRIER_SPEED_RAD_S, ramp_s=RAMP_S)
     n = inputs.grade_rad.shape[0]
-    state0 = tdyn.initial_state(params, jax.tree.map(lambda a: a[0], inputs))
+    inputs_of = straight_inputs(dt)
+    check_inputs(inputs, inputs_of, dt)
+    state0 = tdyn.initial_state(params, first(inputs))
     batches = [b for b in int_list(args.batch) if devices == 1 or (b > 1 and b % devices == 0)]
     out = {
         "dtype": args.dtype, "devices": devices, "load_avg_1min": os.getloadavg()[0],
-        "dt_s": dt, "n_steps": n, "t_end_s": n * dt,
+        "dt_s": dt, "n_steps": n, "t_end_s": n * dt, "drive": params.driveline.drive,
+        "n_dyn": int(ravel_pytree(state0.dyn)[0].size),
         "jax": jax.__version__, "device_kind": jax.devices()[0].device_kind,
-        "rollouts": [time_rollout(params, state0, inputs, b) for b in batches],
+        "rollouts": [time_rollout(params, state0, inputs, b, inputs_of(ramp_at(n * dt))) for b in batches],
     }
     if args.dtype == "float64" and devices == 1:
-        out["scipy"] = time_scipy(params, state0, n * dt)
+        out["scipy"] = time_scipy(params, state0, inputs_of, n * dt)
     return out
 
 
@@ -257,8 +284,9 @@ def header(args, first: dict) -> list[str]:
         f"- machine: {platform.platform()}; {cpu_name()}; {os.cpu_count()} CPUs",
         f"- software: Python {platform.python_version()}, jax {first['jax']} ({first['device_kind']} backend), "
         f"numpy {np.__version__}, scipy {scipy.__version__}",
-        f"- scenario: straight, {t_end:g} s at dt {dt * 1e3:g} ms = {n} steps, carrier speed "
-        f"{CARRIER_SPEED_RAD_S:g} rad/s ramped over {RAMP_S:g} s, from rest; vehicle {shown(args.vehicle)}",
+        f"- scenario: straight (carrier_speed_rad_s={CARRIER_SPEED_RAD_S:g}, ramp_s={RAMP_S:g}), {t_end:g} s at "
+        f"dt {dt * 1e3:g} ms = {n} steps, from rest; vehicle {shown(args.vehicle)}, {first['drive']} drive, "
+        f"{first['n_dyn']} integrated states",
         f"- batches > 1: batch_rollout(in_axes=(0, None, None)) over a body.cog_x_m sweep of "
         f"{COG_X_SPREAD[0]:g}-{COG_X_SPREAD[1]:g} L, batch axis sharded over the CPU devices",
     ]
@@ -281,8 +309,8 @@ def throughput_table(results: list[dict], scipy_rate: float | None) -> list[str]
 
 def scipy_tables(results: list[dict], sp: dict, scipy_rate: float, t_end: float) -> list[str]:
     lines = [
-        f"SciPy solve_ivp BDF (batch 1, float64, rtol {RTOL:g}, atol {ATOL:g}) on [pose (3), dyn (6)] with the "
-        "jitted tdyn.derivative and its jax.jacfwd Jacobian:",
+        f"SciPy solve_ivp BDF (batch 1, float64, rtol {RTOL:g}, atol {ATOL:g}) on {sp['n_states']} states "
+        "[pose, dyn] with the jitted tdyn.derivative and its jax.jacfwd Jacobian:",
         "",
         "| wall [s] (best of n) | steps taken | RHS evals | Jacobian evals | LU decompositions | scenario-steps/s |",
         "|---:|---:|---:|---:|---:|---:|",

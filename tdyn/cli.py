@@ -181,8 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--grade-pct", type=_finite("--grade-pct", -60.0, 60.0), default=0.0,
                    help="uphill road grade [%%] (default 0)")
     s.add_argument("--duration-s", type=_positive("--duration-s"), default=20.0, help="rollout length [s] (default 20)")
-    s.add_argument("--ramp-s", type=_finite("--ramp-s", 0.0, 1e4), default=2.0,
-                   help="the command ramps from 0 over this time [s] (default 2)")
+    s.add_argument("--ramp-s", type=_finite("--ramp-s", 0.0, 1e4),
+                   help="the command (speed, torque or pedal) ramps in over this time [s] "
+                        "(default 2 for straight, 5 for working-cycle)")
     s.add_argument("--dt-s", type=_positive("--dt-s"), help="time step [s] (default: the file's sim.dt_s)")
     s.add_argument("--steady", action="store_true", help="solve the steady state instead of rolling out")
     s.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",

@@ -43,8 +43,9 @@ def inertias(driveline: DrivelineParams, tire: TireParams, A: np.ndarray):
 
 
 def efficiency_factor(T, eta, w=1.0):
-    """eta^s with s = smooth sign of the transmitted torque T: losses by power-flow direction."""
-    return eta ** smooth.smooth_sign(T, w)
+    """eta^s with s = tanh(T / w), the smooth sign of the transmitted torque (or pressure) T: losses by
+    power-flow direction, exact beyond a few widths w from zero."""
+    return eta ** jnp.tanh(T / w)
 
 
 def carrier_torque(driveline: DrivelineParams, T_motor):

@@ -89,7 +89,7 @@ def straight(duration_s: float, dt_s: float, carrier_speed_rad_s=3.0, motor_torq
     return _inputs(t.size, 0.0, carrier_speed_rad_s * r, motor_torque_Nm * r, grade_rad, pedal * r, 1.0, motor_large)
 
 
-def working_cycle(duration_s: float, dt_s: float, pedal: float = 0.4, idle_s: float = 3.0, ramp_s: float = 3.0,
+def working_cycle(duration_s: float, dt_s: float, pedal: float = 0.4, idle_s: float = 3.0, ramp_s: float = 5.0,
                   stop_s: float | None = None) -> Inputs:
     """The seed study's working cycle (hydrostatic drive): start signal at t = 0 with the engine idling,
     2nd gear, motor held at full displacement (80 mL/r), the walking pedal ramping to `pedal` after an
@@ -134,12 +134,15 @@ START_STEADY = ("heavy-load",)
 
 
 def protocol(name: str, duration_s: float, dt_s: float, carrier_speed_rad_s=3.0, motor_torque_Nm=0.0,
-             pedal=0.4, grade_rad=0.0, ramp_s=2.0, idle_s=3.0, stop_s=None) -> Inputs:
-    """The inputs of a named protocol (PROTOCOLS) over duration_s at time step dt_s."""
+             pedal=0.4, grade_rad=0.0, ramp_s=None, idle_s=3.0, stop_s=None) -> Inputs:
+    """The inputs of a named protocol (PROTOCOLS) over duration_s at time step dt_s. ramp_s None takes
+    the protocol's default (straight 2 s, working-cycle 5 s); idle_s = 0 is the direct start."""
     if name == "straight":
+        ramp_s = 2.0 if ramp_s is None else ramp_s
         return straight(duration_s, dt_s, carrier_speed_rad_s, motor_torque_Nm, ramp_s=min(ramp_s, duration_s),
                         grade_rad=grade_rad, pedal=pedal)
     if name == "working-cycle":
+        ramp_s = 5.0 if ramp_s is None else ramp_s
         return working_cycle(duration_s, dt_s, pedal=pedal, idle_s=idle_s, ramp_s=ramp_s if idle_s > 0 else 0.0,
                              stop_s=stop_s)
     if name == "heavy-load":
