@@ -132,7 +132,11 @@ def cmd_simulate(args) -> int:
         files.write_json(out / "summary.json", summary)
         plots.timeseries(out / "timeseries.png", t, outputs, label)
         if "pressure_Pa" in outputs:
-            plots.hydraulics(out / "hydraulics.png", t, outputs, label)
+            h = params.hydraulics
+            levels = {"relief": h.relief_Pa, "cut-off": h.cutoff_Pa, "shift up": h.motor_shift_up_Pa,
+                      "shift down": h.motor_shift_down_Pa}
+            plots.hydraulics(out / "hydraulics.png", t, outputs, label,
+                             {k: float(v + h.boost_Pa) for k, v in levels.items()})
     _print_summary(summary)
     print(f"wrote {out}/")
     return 0

@@ -62,9 +62,9 @@ def steady_bars(path: str | Path, values: dict, title: str) -> None:
     save(fig, path)
 
 
-def hydraulics(path: str | Path, time_s, outputs: dict, title: str) -> None:
-    """Six panels of the hydrostatic drive: engine speed, displacements, line pressure, relief flow,
-    motor torque and speed, axle torques."""
+def hydraulics(path: str | Path, time_s, outputs: dict, title: str, levels: dict | None = None) -> None:
+    """Six panels of the hydrostatic drive: engine speed, displacements, line pressure (with the valve
+    settings in `levels`, name -> Pa, as dashed lines), relief flow, motor torque and speed, axle torques."""
     t = np.asarray(time_s)
     o = {k: np.asarray(v) for k, v in outputs.items()}
     fig, ax = plt.subplots(3, 2, figsize=(12, 9), sharex=True)
@@ -74,7 +74,9 @@ def hydraulics(path: str | Path, time_s, outputs: dict, title: str) -> None:
     ax[0, 1].plot(t, o["motor_displacement_m3"] * 1e6, label="motor")
     ax[0, 1].set_ylabel("displacement [cm^3/rev]")
     ax[1, 0].plot(t, o["pressure_Pa"] / 1e5, label="drive line")
-    ax[1, 0].set_ylabel("pressure [bar]")
+    for i, (name, level) in enumerate((levels or {}).items()):
+        ax[1, 0].axhline(level / 1e5, ls="--", lw=0.8, color=f"C{i + 1}", label=name)
+    ax[1, 0].set_ylabel("p_boost + dp [bar] (< 0: braking)")
     ax[1, 1].plot(t, o["relief_flow_m3_s"] * 6e4)
     ax[1, 1].set_ylabel("relief flow [L/min]")
     ax[2, 0].plot(t, o["motor_torque_Nm"], label="torque [N m]")
