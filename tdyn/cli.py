@@ -74,6 +74,27 @@ def _load(args):
     return load_vehicle(args.vehicle, overrides)
 
 
+def _steer_angles(args, params):
+    """Ackermann angles [4] for --protocol fws|4ws and --radius-m (zeros for the other protocols)."""
+    from tdyn import steering
+
+    if args.protocol not in steering.MODES:
+        if args.radius_m is not None:
+            raise CliError(f"--radius-m applies to --protocol fws or 4ws, not {args.protocol}")
+        return np.zeros(4)
+    if args.radius_m is None:
+        raise CliError(f"--protocol {args.protocol} needs --radius-m (the seed study's radii: 8.8, 6.6, 4.7 m)")
+    L, t = float(params.body.wheelbase_m), float(params.body.track_m)
+    lever = L if args.protocol == "fws" else L / 2
+    if args.radius_convention == "outer-front" and not args.radius_m > math.hypot(lever, t):
+        raise CliError(f"--radius-m {args.radius_m:g} at the outer front wheel is too tight for this vehicle "
+                       f"(needs > {math.hypot(lever, t):.2f} m)")
+    R0 = float(steering.reference_radius(args.protocol, args.radius_m, L, t, args.radius_convention))
+    if not R0 > t:
+        raise CliError(f"--radius-m: reference radius {R0:.2f} m is too tight for track {t:g} m (needs > {t:g} m)")
+    return np.asarray(steering.ackermann(args.protocol, R0, L, t))
+
+
 def cmd_simulate(args) -> int:
     import jax
 
@@ -84,15 +105,19 @@ def cmd_simulate(args) -> int:
     if args.protocol in scenario.HYDROSTATIC_ONLY and drive != "hydrostatic":
         raise CliError(f"--protocol {args.protocol} needs the hydrostatic drive (this run has drive {drive!r}; "
                        "use --drive hydrostatic)")
+    if args.distance_m is not None and args.protocol != "straight":
+        raise CliError("--distance-m applies to --protocol straight")
+    steer = _steer_angles(args, params)
     grade = math.atan(args.grade_pct / 100.0)
-    label = f"{Path(args.vehicle).name}, {args.protocol}, drive {drive}"
+    label = f"{Path(args.vehicle).name}, {args.protocol}" + (f" R = {args.radius_m:g} m" if args.radius_m else "") + f", drive {drive}"
     out = Path(args.out)
+    constant = scenario.constant(args.carrier_speed_rad_s, args.motor_torque_Nm, grade, steer_rad=steer,
+                                 pedal=args.pedal, motor_large=1.0 if args.protocol in ("fws", "4ws") else 0.0)
     if args.steady:
-        if args.protocol != "straight":
+        if args.protocol not in ("straight", "fws", "4ws"):
             raise CliError(f"--steady solves a constant operating point; --protocol {args.protocol} varies in time")
-        inputs = scenario.constant(args.carrier_speed_rad_s, args.motor_torque_Nm, grade, pedal=args.pedal)
         try:
-            state, values = steady.steady_state(params, inputs)
+            state, values = steady.steady_state(params, constant)
         except ValueError as err:
             raise CliError(f"--steady: {err}") from None
         values = jax.device_get(values)
@@ -102,41 +127,64 @@ def cmd_simulate(args) -> int:
                            "try a rollout without --steady")
         files.write_json(out / "summary.json", summary)
         plots.steady_bars(out / "steady.png", values, f"steady state: {label}")
+        _print_summary(summary)
+        print(f"wrote {out}/")
+        return 0
+
+    dt = float(params.sim.dt_s)
+    duration = args.duration_s
+    if args.protocol in ("fws", "4ws"):
+        inputs = scenario.steering_cycle(dt, steer, args.carrier_speed_rad_s, args.pedal)
+        duration = inputs.grade_rad.shape[0] * dt
     else:
-        dt = float(params.sim.dt_s)
-        inputs = scenario.protocol(args.protocol, args.duration_s, dt, args.carrier_speed_rad_s, args.motor_torque_Nm,
+        if args.distance_m is not None:
+            try:
+                speed = float(steady.steady_state(params, constant)[1]["vehicle_speed_mps"])
+            except ValueError as err:
+                raise CliError(f"--distance-m: {err}") from None
+            if not speed > 0.05:
+                raise CliError(f"--distance-m: the commanded steady speed {speed:.3g} m/s is too low to cover a distance")
+            duration = 1.1 * args.distance_m / speed + 5.0
+        inputs = scenario.protocol(args.protocol, duration, dt, args.carrier_speed_rad_s, args.motor_torque_Nm,
                                    args.pedal, grade, args.ramp_s, 0.0 if args.direct_start else args.idle_s,
                                    args.stop_s)
-        first = jax.tree.map(lambda a: a[0], inputs)
-        if args.protocol in scenario.START_STEADY:
-            state0 = steady.steady_state(params, first)[0]
-        else:
-            state0 = vehicle.initial_state(params, first)
-        print(f"simulating {args.duration_s:g} s at dt = {dt * 1e3:g} ms ({inputs.grade_rad.shape[0]} steps) ...",
-              file=sys.stderr, flush=True)
-        t0 = time.perf_counter()
-        _, outputs = simulate.rollout(params, state0, inputs)
-        outputs = jax.device_get(outputs)
-        print(f"done in {time.perf_counter() - t0:.1f} s (compile included)", file=sys.stderr)
-        bad = [k for k, v in outputs.items() if not np.all(np.isfinite(v))]
-        if bad:
-            raise CliError(f"the rollout produced non-finite values in {', '.join(bad)}; try a smaller --dt-s")
-        t = np.arange(inputs.grade_rad.shape[0]) * dt
-        end = {k: v[-1] for k, v in outputs.items()}
-        summary = {"source": f"end of a {args.duration_s:g} s rollout", **files.summary_values(end)}
-        if "motor_displacement_m3" in outputs:
-            summary["motor_shifts"] = hydraulics.count_shifts(params.hydraulics, outputs["motor_displacement_m3"])
-            summary["peak_pressure_Pa"] = float(np.max(outputs["pressure_Pa"]))
-            summary["peak_front_axle_torque_Nm"] = float(np.max(outputs["front_axle_torque_Nm"]))
-        files.write_timeseries_csv(out / "timeseries.csv", t, outputs)
-        files.write_json(out / "summary.json", summary)
-        plots.timeseries(out / "timeseries.png", t, outputs, label)
-        if "pressure_Pa" in outputs:
-            h = params.hydraulics
-            levels = {"relief": h.relief_Pa, "cut-off": h.cutoff_Pa, "shift up": h.motor_shift_up_Pa,
-                      "shift down": h.motor_shift_down_Pa}
-            plots.hydraulics(out / "hydraulics.png", t, outputs, label,
-                             {k: float(v + h.boost_Pa) for k, v in levels.items()})
+    first = jax.tree.map(lambda a: a[0], inputs)
+    if args.protocol in scenario.START_STEADY:
+        state0 = steady.steady_state(params, first)[0]
+    else:
+        state0 = vehicle.initial_state(params, first)
+    n = inputs.grade_rad.shape[0]
+    print(f"simulating {duration:g} s at dt = {dt * 1e3:g} ms ({n} steps) ...", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    _, outputs = simulate.rollout(params, state0, inputs)
+    outputs = jax.device_get(outputs)
+    print(f"done in {time.perf_counter() - t0:.1f} s (compile included)", file=sys.stderr)
+    bad = [k for k, v in outputs.items() if not np.all(np.isfinite(v))]
+    if bad:
+        raise CliError(f"the rollout produced non-finite values in {', '.join(bad)}; try a smaller --dt-s")
+    t = np.arange(n) * dt
+    if args.protocol in ("fws", "4ws"):
+        i = min(int(round(scenario.steering_cycle_circle_end_s() / dt)), n - 1)
+        summary = {"source": f"end of the circle (t = {i * dt:g} s) of the steering cycle",
+                   **files.summary_values({k: v[i] for k, v in outputs.items()})}
+    else:
+        summary = {"source": f"end of a {duration:g} s rollout", **files.summary_values({k: v[-1] for k, v in outputs.items()})}
+    if args.distance_m is not None:
+        summary["lateral_deviation_m"] = simulate.lateral_deviation(outputs, args.distance_m)
+        summary["distance_m"] = args.distance_m
+    if "motor_displacement_m3" in outputs:
+        summary["motor_shifts"] = hydraulics.count_shifts(params.hydraulics, outputs["motor_displacement_m3"])
+        summary["peak_pressure_Pa"] = float(np.max(outputs["pressure_Pa"]))
+        summary["peak_front_axle_torque_Nm"] = float(np.max(outputs["front_axle_torque_Nm"]))
+    files.write_timeseries_csv(out / "timeseries.csv", t, outputs)
+    files.write_json(out / "summary.json", summary)
+    plots.timeseries(out / "timeseries.png", t, outputs, label)
+    if "pressure_Pa" in outputs:
+        h = params.hydraulics
+        levels = {"relief": h.relief_Pa, "cut-off": h.cutoff_Pa, "shift up": h.motor_shift_up_Pa,
+                  "shift down": h.motor_shift_down_Pa}
+        plots.hydraulics(out / "hydraulics.png", t, outputs, label,
+                         {k: float(v + h.boost_Pa) for k, v in levels.items()})
     _print_summary(summary)
     print(f"wrote {out}/")
     return 0
@@ -149,6 +197,9 @@ def _print_summary(summary: dict) -> None:
     print(f"  rear-axle torque    {r:10.1f} N m")
     print(f"  total               {f + r:10.1f} N m   front share {f / (f + r) if f + r else float('nan'):.3f}")
     print(f"  vehicle speed       {summary['vehicle_speed_mps']:10.3f} m/s")
+    print(f"  wind-up power       {summary['windup_power_W'] / 1e3:10.2f} kW")
+    if "lateral_deviation_m" in summary:
+        print(f"  lateral deviation   {summary['lateral_deviation_m']:10.3f} m over {summary['distance_m']:g} m")
     print("  wheel        FL        FR        RL        RR")
     for key, scale, unit in (("wheel_torque_Nm", 1.0, "N m"), ("wheel_load_N", 1e-3, "kN"), ("wheel_slip", 100.0, "%")):
         vals = " ".join(f"{summary[key][w] * scale:9.2f}" for w in ("FL", "FR", "RL", "RR"))
@@ -166,8 +217,16 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Simulate one run of a vehicle: a rollout from rest, or the steady state.",
                        epilog=EPILOG_SIMULATE, formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("vehicle", help="vehicle TOML file (schema: DESIGN.md section 4)")
-    s.add_argument("--protocol", choices=["straight", "working-cycle", "heavy-load"], default="straight",
-                   help="test protocol (default straight); working-cycle and heavy-load need the hydrostatic drive")
+    s.add_argument("--protocol", choices=["straight", "working-cycle", "heavy-load", "fws", "4ws"], default="straight",
+                   help="test protocol (default straight); working-cycle and heavy-load need the hydrostatic drive; "
+                        "fws and 4ws run the steering cycle (straight, steer in, circle, steer out, stop)")
+    s.add_argument("--radius-m", type=_positive("--radius-m"), help="fws/4ws: turning radius [m] (left turn)")
+    s.add_argument("--radius-convention", choices=["reference", "outer-front"], default="reference",
+                   help="fws/4ws: --radius-m is that of the reference point (rear-axle centre for FWS, "
+                        "mid-wheelbase for 4WS; default) or of the outer front wheel")
+    s.add_argument("--distance-m", type=_positive("--distance-m"),
+                   help="straight: run until this distance is covered and report the lateral deviation of the "
+                        "rear-axle centre over it (lateral_deviation_m)")
     s.add_argument("--drive", choices=["speed", "torque", "hydrostatic"],
                    help="drive source (default: the file's driveline.drive)")
     s.add_argument("--pedal", type=_finite("--pedal", 0.0, 1.0), default=0.4,

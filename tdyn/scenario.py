@@ -127,7 +127,28 @@ def heavy_load(duration_s: float, dt_s: float, grades_pct=(0.0, 8.0, 20.0, 0.0),
     return _inputs(t.size, grade_rad=grade, pedal=pedal, drive_enable=1.0, motor_large=0.0)
 
 
-PROTOCOLS = ("straight", "working-cycle", "heavy-load")
+def steering_cycle(dt_s: float, steer_rad, carrier_speed_rad_s=3.0, pedal=0.4, motor_large=1.0, start_s=3.0,
+                   straight_s=3.0, steer_ramp_s=3.0, circle_s=20.0, stop_s=3.0) -> Inputs:
+    """The seed study's steering cycle: from rest the drive command ramps in over start_s, the machine
+    runs straight for straight_s, steers in over steer_ramp_s to the angles steer_rad [4], holds the
+    circle for circle_s, steers back out, runs straight for 2 s and stops (command ramped out over
+    stop_s). The drive command is carrier_speed_rad_s (speed drive) or the pedal with the motor held
+    at full displacement (hydrostatic). Returns Inputs [N]; `steering_cycle_circle_end_s` gives the
+    end of the circle."""
+    t_in = start_s + straight_s
+    t_circle_end = t_in + steer_ramp_s + circle_s
+    t_stop = t_circle_end + steer_ramp_s + 2.0
+    t = times(t_stop + stop_s + 1.0, dt_s)
+    steer = (ramp(t, t_in, steer_ramp_s) - ramp(t, t_circle_end, steer_ramp_s))[:, None] * np.asarray(steer_rad)[None, :]
+    drive = ramp(t, 0.0, start_s) - ramp(t, t_stop, stop_s)
+    return _inputs(t.size, steer, carrier_speed_rad_s * drive, 0.0, 0.0, pedal * drive, 1.0, motor_large)
+
+
+def steering_cycle_circle_end_s(start_s=3.0, straight_s=3.0, steer_ramp_s=3.0, circle_s=20.0) -> float:
+    return start_s + straight_s + steer_ramp_s + circle_s
+
+
+PROTOCOLS = ("straight", "working-cycle", "heavy-load", "fws", "4ws")
 HYDROSTATIC_ONLY = ("working-cycle", "heavy-load")
 # Protocols that start from the steady state of their first instant rather than from rest.
 START_STEADY = ("heavy-load",)

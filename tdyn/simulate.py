@@ -20,6 +20,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from tdyn.params import VehicleParams
@@ -99,6 +100,16 @@ def batch_rollout(params: VehicleParams, state0: State, inputs: Inputs, in_axes=
     """rollout vmapped over scenarios. in_axes: 0 (batched along the leading axis) or None (shared)
     for params, state0 and inputs. One compile per batch shape and in_axes."""
     return _batched(tuple(in_axes))(params, state0, inputs)
+
+
+def lateral_deviation(outputs: dict, distance_m: float) -> float:
+    """Sideways drift [m] of the reference point (rear-axle centre) once it has covered distance_m of
+    path, from a straight-command rollout's logged ref_x_m, ref_y_m (DESIGN 3.6). Concrete values."""
+    x, y = np.asarray(outputs["ref_x_m"]), np.asarray(outputs["ref_y_m"])
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    if s[-1] < distance_m:
+        raise ValueError(f"the run covered {s[-1]:.1f} m, less than the {distance_m:g} m asked for")
+    return float(np.interp(distance_m, s, y) - y[0])
 
 
 def final_values(outputs: dict, window: int = 1) -> dict:

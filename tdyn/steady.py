@@ -68,7 +68,13 @@ def _steady(params: VehicleParams, inputs: Inputs):
     resistance = mp.m * loads.G * (params.ground.f_r * jnp.cos(inputs.grade_rad) + jnp.sin(inputs.grade_rad))
     omega_c, drive_states = src.steady_guess(params, inputs, resistance * r_e)
     guess = initial_state(params, inputs, speed_mps=omega_c * r_e)
-    guess = State(pose=guess.pose, dyn=dataclasses.replace(guess.dyn, drive=drive_states))
+    # Kinematic (bicycle) yaw rate and lateral velocity of the CoG for the steer input.
+    v = omega_c * r_e
+    tan_f, tan_r = jnp.tan(jnp.mean(inputs.steer_rad[:2])), jnp.tan(jnp.mean(inputs.steer_rad[2:]))
+    yaw = v * (tan_f - tan_r) / params.body.wheelbase_m
+    v_y = v * tan_r + yaw * (params.body.wheelbase_m - mp.x_g)
+    body = jnp.stack([v, v_y, yaw])
+    guess = State(pose=guess.pose, dyn=dataclasses.replace(guess.dyn, body=body, drive=drive_states))
     z0, unravel = ravel_pytree(guess.dyn)
     f = _rates(params, guess.pose, unravel, inputs)
     tangent = lambda g, y: jnp.linalg.solve(jax.jacfwd(g)(y), y)

@@ -183,6 +183,10 @@ def derivative(params: VehicleParams, state: State, inputs: Inputs):
     rear = dl.shaft_torque(d, T_shaft_w[2] + T_shaft_w[3])
 
     pose_rate = jnp.stack([v_x * jnp.cos(psi) - v_y * jnp.sin(psi), v_x * jnp.sin(psi) + v_y * jnp.cos(psi), r])
+    # Reference point: the rear-axle centre, at (x_g - L, -y_g) from the CoG in body axes.
+    rx, ry = mp.x_g - b.wheelbase_m, -mp.y_g
+    ref = (state.pose[0] + jnp.cos(psi) * rx - jnp.sin(psi) * ry, state.pose[1] + jnp.sin(psi) * rx + jnp.cos(psi) * ry)
+    P_w = T_w * omega
     rates = Dyn(body=body_rate, driveline=q_rate, load=load_rate, drive=drv.rates)
     outputs = {
         "front_axle_torque_Nm": front,
@@ -202,6 +206,9 @@ def derivative(params: VehicleParams, state: State, inputs: Inputs):
         "wheel_resistance_N": -Rx,
         "wheel_lock": lam,
         "rolling_radius_m": c.r_e,
+        "windup_power_W": 0.5 * (jnp.sum(jnp.abs(P_w)) - jnp.abs(jnp.sum(P_w))),
+        "ref_x_m": ref[0],
+        "ref_y_m": ref[1],
         "accel_x_mps2": a_x,
         "accel_y_mps2": a_y,
         **drv.outputs,
