@@ -206,6 +206,29 @@ def _print_summary(summary: dict) -> None:
         print(f"  {key.split('_')[1]:<8}{vals}  {unit}")
 
 
+def cmd_study(args) -> int:
+    from tdyn import study
+    from tdyn.params import load_vehicle, parse_override
+
+    data = Path(args.data)
+    if not (data / "dataset.toml").is_file():
+        raise CliError(f"{data}: no dataset.toml (run from the tdyn checkout, or pass --data DIR)")
+    vehicle = load_vehicle(args.vehicle, [parse_override(x) for x in args.set])
+    t0 = time.perf_counter()
+    results = study.run(vehicle, data, Path(args.out), progress=lambda m: print(m, file=sys.stderr, flush=True))
+    base = results[next(iter(study.VARIANTS))]
+    print(f"done in {time.perf_counter() - t0:.0f} s")
+    for a in (3, 7):
+        r = base[study.lor_label(a)]
+        print(f"  {study.lor_label(a)}: front {r['front_axle_torque_Nm']:8.0f}  rear {r['rear_axle_torque_Nm']:8.0f} N m")
+    for m in ("fws", "4ws"):
+        print(f"  {m.upper()} front-axle torque at 8.8 / 6.6 / 4.7 m: "
+              + " / ".join(f"{base[study.circle_label(m, R)]['front_axle_torque_Nm']:.0f}" for R in study.RADII_M) + " N m")
+    print(f"  block rear - block front: {base['block rear']['front_axle_torque_Nm'] - base['block front']['front_axle_torque_Nm']:.0f} N m")
+    print(f"wrote {args.out}/ (report.md, tables as .csv and .md, figures as .png)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="tdyn",
@@ -253,6 +276,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a vehicle field, e.g. --set body.cog_x_m=1.2 (repeatable)")
     s.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     s.set_defaults(func=cmd_simulate)
+
+    st = sub.add_parser("study", help="reproduce a published study (paper2019: the seed study)",
+                        description="Reproduce the seed study (DESIGN.md section 1): LoR and LaR sweeps, FWS and 4WS "
+                                    "circles at 8.8, 6.6, 4.7 m, the 600 kg block front and rear, each for the no-spin "
+                                    "machine and for locked, open and open-centre drivelines; tables, figures and a "
+                                    "report beside the published numbers.",
+                        epilog="example:\n  tdyn study paper2019 --out out/paper2019", formatter_class=argparse.RawDescriptionHelpFormatter)
+    st.add_argument("name", choices=["paper2019"], help="the study")
+    st.add_argument("--vehicle", default="data/ewh35/vehicle.toml", help="vehicle TOML (default data/ewh35/vehicle.toml)")
+    st.add_argument("--data", default="data/paper2019", help="the published numbers (default data/paper2019)")
+    st.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a vehicle field, e.g. --set tire.eta_r=0.23 --set ground.K_m=0.0235 "
+                         "(a parameter set that reproduces the published LoR endpoints)")
+    st.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    st.set_defaults(func=cmd_study)
     return p
 
 
@@ -261,6 +299,9 @@ def main(argv: list[str] | None = None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    # Compiled programs are cached on disk, so a second run of the same job skips the compile.
+    jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "tdyn" / "jax"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     try:
         return args.func(args)
     except (ParamError, CliError) as err:

@@ -1,0 +1,276 @@
+"""The seed study reproduced (DESIGN 1 and 10): `tdyn study paper2019`.
+
+Every operating point of the study is a steady state (straight runs, steady circles, the weight
+block), solved in one vmapped batch per driveline variant; the lateral drift per 100 m comes from one
+batched rollout per variant. Published numbers come from the data/paper2019 dataset. Runs use the
+prescribed-speed drive at the seed study's carrier speed (3 rad/s, about 1.6 m/s): in a steady state
+the axle torques do not depend on which source holds the speed. Turning radii are those of the
+reference point (rear-axle centre for FWS, mid-wheelbase for 4WS).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import tomllib
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tdyn import files, scenario, simulate, steady, steering
+from tdyn.params import VehicleParams, get_field, set_field
+from tdyn.vehicle import initial_state
+
+LOR = (3, 4, 5, 6, 7)  # a of a:b = x_g : (L - x_g), in tenths
+LAR = (3, 4, 5, 6, 7)  # a of a:b = (t/2 - y_g) : (t/2 + y_g), in tenths
+RADII_M = (8.8, 6.6, 4.7)
+BLOCK = {"block front": 0.2, "block rear": 2.6}  # x of the 600 kg block behind the front axle [m]
+BLOCK_KG, BLOCK_H_M = 600.0, 1.2
+CARRIER_SPEED = 3.0
+DISTANCE_M = 100.0
+VARIANTS = {
+    "no-spin axles, rigid centre (the machine)": ("nospin", "rigid"),
+    "locked axles, rigid centre": ("locked", "rigid"),
+    "open axles, rigid centre": ("open", "rigid"),
+    "no-spin axles, open centre differential": ("nospin", "open"),
+}
+T = ("front_axle_torque_Nm", "rear_axle_torque_Nm")
+
+
+def variant(params: VehicleParams, axle_diff: str, centre: str) -> VehicleParams:
+    d = dataclasses.replace(params.driveline, axle_diff=axle_diff, centre=centre, drive="speed")
+    return dataclasses.replace(params, driveline=d)
+
+
+def published(data_dir: Path) -> dict[str, dict[str, dict]]:
+    """The published steady targets of data/paper2019: {run id: {point label: row}}."""
+    meta = tomllib.loads((data_dir / "dataset.toml").read_text())
+    out = {}
+    for run in meta["run"]:
+        with open(data_dir / run["file"], newline="") as fh:
+            rows = [{k: (v if k == "point" else float(v)) for k, v in row.items()} for row in csv.DictReader(fh)]
+        out[run["id"]] = {row["point"]: row for row in rows}
+    return out
+
+
+def lor_label(a):
+    return f"LoR {a}:{10 - a}"
+
+
+def lar_label(a):
+    return f"LaR {a}:{10 - a}"
+
+
+def circle_label(mode, R):
+    return f"{mode.upper()} R {R:g} m"
+
+
+def _points(params: VehicleParams) -> list[tuple[str, dict, np.ndarray]]:
+    """(label, field overrides, steer angles [4]) of every steady operating point of the study."""
+    L, t = float(params.body.wheelbase_m), float(params.body.track_m)
+    rows = [("straight", {}, np.zeros(4))]
+    rows += [(lor_label(a), {"body.cog_x_m": a / 10 * L, "body.cog_y_m": 0.0}, np.zeros(4)) for a in LOR]
+    rows += [(lar_label(a), {"body.cog_y_m": t * (0.5 - a / 10)}, np.zeros(4)) for a in LAR]
+    rows += [(circle_label(m, R), {}, np.asarray(steering.ackermann(m, R, L, t))) for m in steering.MODES for R in RADII_M]
+    rows += [(lab, {"body.added_mass_kg": [BLOCK_KG], "body.added_x_m": [x], "body.added_h_m": [BLOCK_H_M]}, np.zeros(4))
+             for lab, x in BLOCK.items()]
+    return rows
+
+
+def _batch(params: VehicleParams, rows):
+    """Params and inputs batched along a leading axis, one entry per operating point. Every point
+    carries one added mass (0 kg where there is no block), so all share one shape."""
+    zero = jnp.zeros(1)
+    base = dataclasses.replace(params, body=dataclasses.replace(
+        params.body, added_mass_kg=zero, added_x_m=zero, added_y_m=zero, added_h_m=zero))
+    n = len(rows)
+    batch = jax.tree.map(lambda a: jnp.broadcast_to(a, (n,) + a.shape), base)
+    for name in sorted({k for _, o, _ in rows for k in o}):
+        default = np.asarray(get_field(base, name))
+        batch = set_field(batch, name, np.stack([np.broadcast_to(o.get(name, default), default.shape) for _, o, _ in rows]))
+    inputs = jax.tree.map(lambda a: jnp.broadcast_to(a, (n,) + a.shape), scenario.constant(CARRIER_SPEED))
+    return batch, dataclasses.replace(inputs, steer_rad=jnp.asarray(np.stack([s for _, _, s in rows])))
+
+
+def lar_drift(params: VehicleParams) -> np.ndarray:
+    """Lateral deviation [m] of the rear-axle centre over 100 m of a straight command, for each LaR."""
+    t = float(params.body.track_m)
+    dt = float(params.sim.dt_s)
+    duration = 1.15 * DISTANCE_M / (CARRIER_SPEED * float(params.tire.r0_m - 0.04)) + 5.0
+    inputs = scenario.straight(duration, dt, CARRIER_SPEED)
+    state0 = initial_state(params, jax.tree.map(lambda a: a[0], inputs))
+    batch = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(LAR),) + a.shape), params)
+    batch = set_field(batch, "body.cog_y_m", np.array([t * (0.5 - a / 10) for a in LAR]))
+    _, out = simulate.batch_rollout(batch, state0, inputs, in_axes=(0, None, None))
+    out = jax.device_get({k: out[k] for k in ("ref_x_m", "ref_y_m")})
+    return np.array([simulate.lateral_deviation({k: v[i] for k, v in out.items()}, DISTANCE_M) for i in range(len(LAR))])
+
+
+def evaluate(params: VehicleParams) -> dict[str, dict[str, float]]:
+    """All operating points of one driveline variant: {label: {channel: value}}."""
+    rows = _points(params)
+    batch, inputs = _batch(params, rows)
+    _, out = jax.vmap(steady.steady_state)(batch, inputs)
+    out = jax.device_get(out)
+    worst = float(np.max(out["steady_residual"]))
+    if not worst < 1e-6:
+        raise RuntimeError(f"a steady state of the study did not converge (residual {worst:.3g})")
+    keys = (*T, "windup_power_W", "vehicle_speed_mps")
+    table = {lab: {k: float(out[k][i]) for k in keys} for i, (lab, _, _) in enumerate(rows)}
+    for a, dev in zip(LAR, lar_drift(params)):
+        table[lar_label(a)]["lateral_deviation_per_100m_m"] = float(dev)
+    return table
+
+
+def tables(results: dict, pub: dict) -> dict[str, list[dict]]:
+    """The study's tables (rows of dicts), the machine's variant first, then the variants compared."""
+    base = results[next(iter(VARIANTS))]
+    lor_pub, block_pub = pub["lor-sweep"], pub["block"]
+    lor = []
+    for a in LOR:
+        r = base[lor_label(a)]
+        p = lor_pub.get(lor_label(a), {})
+        lor.append({"LoR": f"{a}:{10 - a}", "x_g/L": a / 10, "front_Nm": r[T[0]], "rear_Nm": r[T[1]],
+                    "total_Nm": r[T[0]] + r[T[1]], "published_front_Nm": p.get(T[0]), "published_rear_Nm": p.get(T[1])})
+    lar = [{"LaR": f"{a}:{10 - a}", "front_Nm": base[lar_label(a)][T[0]], "rear_Nm": base[lar_label(a)][T[1]],
+            "deviation_per_100m_m": base[lar_label(a)]["lateral_deviation_per_100m_m"]} for a in LAR]
+    steer = [{"mode": "straight", "radius_m": None, "front_Nm": base["straight"][T[0]], "rear_Nm": base["straight"][T[1]],
+              "windup_W": base["straight"]["windup_power_W"]}]
+    steer += [{"mode": m.upper(), "radius_m": R, "front_Nm": base[circle_label(m, R)][T[0]],
+               "rear_Nm": base[circle_label(m, R)][T[1]], "windup_W": base[circle_label(m, R)]["windup_power_W"]}
+              for m in steering.MODES for R in RADII_M]
+    block = [{"block": lab, "x_m": x, "front_Nm": base[lab][T[0]], "published_front_Nm": block_pub[lab][T[0]]}
+             for lab, x in BLOCK.items()]
+    variants = []
+    for name, res in results.items():
+        row = {"variant": name, "front LoR 3:7": res[lor_label(3)][T[0]], "front LoR 7:3": res[lor_label(7)][T[0]]}
+        for m in steering.MODES:
+            row[f"front {m.upper()} 4.7 m"] = res[circle_label(m, 4.7)][T[0]]
+            row[f"wind-up {m.upper()} 4.7 m [W]"] = res[circle_label(m, 4.7)]["windup_power_W"]
+        row["block rear - front [N m]"] = res["block rear"][T[0]] - res["block front"][T[0]]
+        row["drift LaR 3:7 [m/100 m]"] = res[lar_label(3)]["lateral_deviation_per_100m_m"]
+        variants.append(row)
+    return {"lor_sweep": lor, "lar_sweep": lar, "steering": steer, "block": block, "variants": variants}
+
+
+def _texts(rows: list[dict]) -> tuple[str, str]:
+    """(CSV, markdown) of a table; numbers to 4 significant figures, missing values empty."""
+    cols = list(rows[0])
+    fmt = lambda v: "" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    w.writerows([[fmt(r[c]) for c in cols] for r in rows])
+    md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    md += ["| " + " | ".join(fmt(r[c]) for c in cols) + " |" for r in rows]
+    return buf.getvalue(), "\n".join(md) + "\n"
+
+
+def figures(results: dict, pub: dict, out: Path) -> list[str]:
+    """One figure per section (PNG), published points marked; returns the file names."""
+    from tdyn import plots
+
+    plt = plots.plt
+    names = list(VARIANTS)
+    base = results[names[0]]
+    made = []
+
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    x = np.array(LOR) / 10
+    ax[0].plot(x, [base[lor_label(a)][T[0]] for a in LOR], "o-", label="front axle (model)")
+    ax[0].plot(x, [base[lor_label(a)][T[1]] for a in LOR], "s-", label="rear axle (model)")
+    ax[0].plot(x, [base[lor_label(a)][T[0]] + base[lor_label(a)][T[1]] for a in LOR], "k--", label="total (model)")
+    for lab, row in pub["lor-sweep"].items():
+        xa = int(lab.split()[1].split(":")[0]) / 10
+        ax[0].plot(xa, row[T[0]], "C0x", ms=11, mew=2.5)
+        ax[0].plot(xa, row[T[1]], "C1x", ms=11, mew=2.5)
+    ax[0].plot([], [], "kx", ms=9, mew=2, label="published (seed study)")
+    ax[0].set_title(f"LoR sweep: {names[0]}")
+    for i, name in enumerate(names):
+        ax[1].plot(x, [results[name][lor_label(a)][T[0]] for a in LOR], "o-", color=f"C{i}", label=name)
+    ax[1].set_title("front-axle torque by driveline variant")
+    for a in ax:
+        a.set_xlabel("x_g / L (LoR = x_g : (L - x_g))")
+        a.set_ylabel("propeller-shaft torque [N m]")
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    plots.save(fig, out / "lor_sweep.png")
+    made.append("lor_sweep.png")
+
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    x = [a / 10 for a in LAR]
+    for i, name in enumerate(names):
+        ax[0].plot(x, [results[name][lar_label(a)]["lateral_deviation_per_100m_m"] for a in LAR], "o-", color=f"C{i}", label=name)
+    ax[0].set_ylabel("lateral deviation over 100 m [m]")
+    ax[0].set_title("LaR sweep: drift of the rear-axle centre, straight command")
+    ax[1].plot(x, [base[lar_label(a)][T[0]] for a in LAR], "o-", label="front axle")
+    ax[1].plot(x, [base[lar_label(a)][T[1]] for a in LAR], "s-", label="rear axle")
+    ax[1].set_ylabel("propeller-shaft torque [N m]")
+    ax[1].set_title(f"LaR sweep: axle torques ({names[0]})")
+    for a in ax:
+        a.set_xlabel("(t/2 - y_g) / t (LaR a:b, a = 10 x this)")
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    plots.save(fig, out / "lar_sweep.png")
+    made.append("lar_sweep.png")
+
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    for j, m in enumerate(steering.MODES):
+        for k, (key, label) in enumerate(((T[0], "front"), (T[1], "rear"))):
+            ax[0].plot(RADII_M, [base[circle_label(m, R)][key] for R in RADII_M], ["o-", "s--"][k], color=f"C{j}",
+                       label=f"{m.upper()} {label} axle")
+        for i, name in enumerate(names):
+            ax[1].plot(RADII_M, [results[name][circle_label(m, R)]["windup_power_W"] / 1e3 for R in RADII_M],
+                       ["o-", "s--"][j], color=f"C{i}", label=f"{m.upper()}: {name}")
+    ax[0].axhline(0.0, color="k", lw=0.7)
+    ax[0].set_ylabel("propeller-shaft torque [N m]")
+    ax[0].set_title(f"steady circles at 1.6 m/s ({names[0]})")
+    ax[1].set_ylabel("wind-up (circulating) power [kW]")
+    ax[1].set_title("wind-up by driveline variant")
+    for a in ax:
+        a.set_xlabel("turning radius of the reference point [m]")
+        a.invert_xaxis()
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    plots.save(fig, out / "steering.png")
+    made.append("steering.png")
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    labs = list(BLOCK)
+    xs = np.arange(len(labs))
+    ax.bar(xs - 0.2, [base[lab][T[0]] for lab in labs], 0.4, label="model")
+    ax.bar(xs + 0.2, [pub["block"][lab][T[0]] for lab in labs], 0.4, label="published (experiment)", hatch="//")
+    ax.set_xticks(xs, [f"600 kg {lab}" for lab in labs])
+    ax.set_ylabel("front-axle torque [N m]")
+    ax.set_title("weight block experiment, straight, 1.6 m/s")
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=8)
+    plots.save(fig, out / "block.png")
+    made.append("block.png")
+    return made
+
+
+def run(vehicle: VehicleParams, data_dir: Path, out: Path, progress=print) -> dict:
+    """Run the whole study and write its tables (CSV, markdown), figures and report.md to out."""
+    pub = published(data_dir)
+    results = {}
+    for i, (name, (axle_diff, centre)) in enumerate(VARIANTS.items()):
+        progress(f"[{i + 1}/{len(VARIANTS)}] {name} ...")
+        results[name] = evaluate(variant(vehicle, axle_diff, centre))
+    tabs = tables(results, pub)
+    report = ["# The seed study reproduced (tdyn study paper2019)", "",
+              "Steady states at 3 rad/s carrier speed (speed drive); radii of the reference point; "
+              "published numbers from data/paper2019. The model uses the vehicle file's parameters, not fitted ones.", ""]
+    for name, rows in tabs.items():
+        csv_text, md = _texts(rows)
+        files.atomic_write_text(out / f"{name}.csv", csv_text)
+        files.atomic_write_text(out / f"{name}.md", md)
+        report += [f"## {name.replace('_', ' ')}", "", md]
+    for fig in figures(results, pub, out):
+        report += [f"![{fig}]({fig})", ""]
+    files.atomic_write_text(out / "report.md", "\n".join(report))
+    files.write_json(out / "results.json", results)
+    return results
