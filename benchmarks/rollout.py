@@ -1,9 +1,10 @@
 """Rollout throughput of tdyn against SciPy's BDF on the same equations (DESIGN 5).
 
     python benchmarks/rollout.py [--quick] [--batch 1,64,1024] [--duration-s 10] [--dt-s 0.002]
-                                 [--dtype float32|float64|both] [--devices 1,2]
+                                 [--dtype float32|float64|both] [--devices 1,2] [--drive speed,hydrostatic]
 
-What is measured, on the reference vehicle (data/ewh35/vehicle.toml, with the drive source it names)
+What is measured, on the reference vehicle (data/ewh35/vehicle.toml), once for each drive source of
+--drive (default: the prescribed-speed drive of the core model and the hydrostatic drive),
 driving the "straight" protocol from rest: `tdyn.scenario.straight(duration, dt,
 carrier_speed_rad_s=3.0, ramp_s=2.0)`, whose commands (carrier speed, motor torque, pedal) ramp up
 over 2 s and then hold:
@@ -24,9 +25,10 @@ over 2 s and then hold:
   the Jacobian its `jax.jacfwd`, both jitted (parameters closed over as constants, compiled before
   the clock starts). The inputs at SciPy's t are the protocol's own: straight() moves every command
   from its value at rest to its held value along smoothstep(t / ramp_s), rebuilt here from those two
-  instants and checked against the scenario arrays (tdyn holds each sample over its step). Its equivalent
-  throughput is N / wall time (the steps of dt that tdyn takes over the same horizon), wall time
-  again the fastest of the calls that fit in about 2 s. SciPy always runs in float64, on one device.
+  instants and checked against the scenario arrays (tdyn holds each sample over its step). Its
+  equivalent throughput is N / wall time (the steps of dt that tdyn takes over the same horizon),
+  wall time again the fastest of the calls that fit in about 2 s. SciPy always runs in float64, on
+  one device.
 - Agreement: the front-axle torque at the end of the horizon, evaluated by `tdyn.derivative` at each
   integrator's final state with the same inputs, SciPy against tdyn at batch 1.
 
@@ -77,6 +79,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--dtype", choices=("float32", "float64", "both"), default="both")
     ap.add_argument("--devices", help="comma-separated host CPU device counts (default 1 and the CPU count)")
     ap.add_argument("--vehicle", type=Path, default=VEHICLE)
+    ap.add_argument("--drive", default="speed,hydrostatic",
+                    help="comma-separated drive sources, one set of rows each (default speed,hydrostatic)")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.batch is None:
@@ -209,7 +213,7 @@ def measure(args) -> dict:
     devices = int(args.devices)
     if jax.device_count() != devices:
         raise RuntimeError(f"asked for {devices} host devices, JAX has {jax.device_count()}")
-    params = tdyn.load_vehicle(args.vehicle)
+    params = tdyn.load_vehicle(args.vehicle, [("driveline.drive", args.drive)])
     if args.dt_s is not None:
         params = tdyn.set_field(params, "sim.dt_s", jnp.asarray(args.dt_s, params.sim.dt_s.dtype))
     dt = float(params.sim.dt_s)
@@ -234,10 +238,11 @@ def measure(args) -> dict:
 # ---------------------------------------------------------------------------------------- driver
 
 
-def run_worker(args, dtype: str, devices: int) -> dict:
+def run_worker(args, dtype: str, devices: int, drive: str) -> dict:
     """measure() in a subprocess with `devices` host CPU devices; its last stdout line is the JSON."""
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--dtype", dtype, "--devices", str(devices),
-           "--batch", args.batch, "--duration-s", repr(args.duration_s), "--vehicle", str(args.vehicle)]
+           "--batch", args.batch, "--duration-s", repr(args.duration_s), "--vehicle", str(args.vehicle),
+           "--drive", drive]
     if args.dt_s is not None:
         cmd += ["--dt-s", repr(args.dt_s)]
     env = dict(os.environ)
@@ -342,13 +347,18 @@ def target_lines(results: list[dict]) -> list[str]:
 
 
 def report(args, results: list[dict]) -> str:
-    sp = next((res["scipy"] for res in results if "scipy" in res), None)
-    scipy_rate = results[0]["n_steps"] / sp["wall_s"] if sp else None
-    sections = [header(args, results[0]), throughput_table(results, scipy_rate)]
-    if sp:
-        sections.append(scipy_tables(results, sp, scipy_rate, results[0]["t_end_s"]))
-    sections.append(target_lines(results))
-    return "\n\n".join("\n".join(s) for s in sections if s)
+    """One section per drive source: throughput, SciPy, agreement, target."""
+    parts = []
+    for drive in dict.fromkeys(res["drive"] for res in results):
+        rs = [res for res in results if res["drive"] == drive]
+        sp = next((res["scipy"] for res in rs if "scipy" in res), None)
+        scipy_rate = rs[0]["n_steps"] / sp["wall_s"] if sp else None
+        sections = [[f"## {drive} drive"], header(args, rs[0]), throughput_table(rs, scipy_rate)]
+        if sp:
+            sections.append(scipy_tables(rs, sp, scipy_rate, rs[0]["t_end_s"]))
+        sections.append(target_lines(rs))
+        parts.append("\n\n".join("\n".join(s) for s in sections if s))
+    return "\n\n".join(parts)
 
 
 def main(argv=None) -> int:
@@ -357,7 +367,8 @@ def main(argv=None) -> int:
         print(json.dumps(measure(args)))
         return 0
     dtypes = ("float64", "float32") if args.dtype == "both" else (args.dtype,)
-    results = [run_worker(args, dtype, devices) for devices in int_list(args.devices) for dtype in dtypes]
+    results = [run_worker(args, dtype, devices, drive) for drive in args.drive.split(",")
+               for devices in int_list(args.devices) for dtype in dtypes]
     print(report(args, [res for res in results if res["rollouts"]]))
     return 0
 
