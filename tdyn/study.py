@@ -205,11 +205,11 @@ def figures(results: dict, pub: dict, out: Path) -> list[str]:
     for i, name in enumerate(names):
         ax[0].plot(x, [results[name][lar_label(a)]["lateral_deviation_per_100m_m"] for a in LAR], "o-", color=f"C{i}", label=name)
     ax[0].set_ylabel("lateral deviation over 100 m [m]")
-    ax[0].set_title("LaR sweep: drift of the rear-axle centre, straight command")
+    ax[0].set_title("LaR sweep: drift over 100 m, straight command")
     ax[1].plot(x, [base[lar_label(a)][T[0]] for a in LAR], "o-", label="front axle")
     ax[1].plot(x, [base[lar_label(a)][T[1]] for a in LAR], "s-", label="rear axle")
     ax[1].set_ylabel("propeller-shaft torque [N m]")
-    ax[1].set_title(f"LaR sweep: axle torques ({names[0]})")
+    ax[1].set_title("LaR sweep: axle torques (no-spin machine)")
     for a in ax:
         a.set_xlabel("(t/2 - y_g) / t (LaR a:b, a = 10 x this)")
         a.grid(alpha=0.3)
