@@ -28,7 +28,7 @@ from tdyn.scenario import Inputs
 from tdyn.vehicle import State, derivative
 
 
-def _solve(Amat, b):
+def solve_dense(Amat, b):
     """Solve the small dense system Amat x = b by unrolled Gaussian elimination with partial pivoting.
 
     n is static and small (< 20); unrolled elementwise code vectorises under vmap, where batched
@@ -63,7 +63,7 @@ def step(params: VehicleParams, state: State, inputs: Inputs):
 
     J, (fz, outputs) = jax.jacfwd(f, has_aux=True)(z0)
     n = z0.shape[0]
-    z1 = z0 + _solve(jnp.eye(n, dtype=z0.dtype) - h * J, h * fz)
+    z1 = z0 + solve_dense(jnp.eye(n, dtype=z0.dtype) - h * J, h * fz)
     dyn1 = unravel(z1)
     v_x, v_y, r = dyn1.body[0], dyn1.body[1], dyn1.body[2]
     psi1 = state.pose[2] + h * r

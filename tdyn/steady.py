@@ -23,7 +23,7 @@ from jax.flatten_util import ravel_pytree
 
 from tdyn.params import VehicleParams
 from tdyn.scenario import Inputs
-from tdyn.simulate import _solve
+from tdyn.simulate import solve_dense
 from tdyn import loads
 from tdyn.vehicle import State, derivative, drive_source, initial_state, static_rolling_radius
 
@@ -44,10 +44,10 @@ def newton(f, z0, iterations=NEWTON_ITERATIONS):
 
     def body(_, z):
         J = jax.jacfwd(f)(z)
-        dz = _solve(J, -f(z))
+        dz = solve_dense(J, -f(z))
         size = jnp.sum(dz * dz)
         cand = z[None, :] + STEP_LENGTHS[:, None] * dz[None, :]
-        simplified = jax.vmap(lambda zc: _solve(J, -f(zc)))(cand)
+        simplified = jax.vmap(lambda zc: solve_dense(J, -f(zc)))(cand)
         ok = jnp.sum(simplified * simplified, axis=1) < size * (1.0 - STEP_LENGTHS / 4.0) ** 2
         pick = jnp.argmax(ok)  # the longest acceptable step; the shortest if none is acceptable
         pick = jnp.where(jnp.any(ok), pick, STEP_LENGTHS.shape[0] - 1)
@@ -81,7 +81,7 @@ def _steady(params: VehicleParams, inputs: Inputs):
     z = jax.lax.custom_root(f, z0, lambda fun, x0: newton(fun, x0), tangent)
     state = State(pose=guess.pose, dyn=unravel(z))
     _, rates, outputs = derivative(params, state, inputs)
-    correction = _solve(jax.jacfwd(f)(z), -ravel_pytree(rates)[0])
+    correction = solve_dense(jax.jacfwd(f)(z), -ravel_pytree(rates)[0])
     residual = jnp.max(jnp.abs(correction) / jnp.maximum(jnp.abs(z), 1.0))
     outputs = {**outputs, "steady_residual": jax.lax.stop_gradient(residual)}
     return state, outputs
