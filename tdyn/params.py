@@ -399,6 +399,11 @@ def _hydraulic_checks(where: str, h: dict) -> None:
         )
     if not h["pump_n1_rpm"] > h["pump_n0_rpm"]:
         raise ParamError(f"{where}: hydraulics.pump_n1_rpm = {h['pump_n1_rpm']:g} must be above pump_n0_rpm = {h['pump_n0_rpm']:g} rpm")
+    if not h["engine_rated_rpm"] > h["engine_peak_torque_rpm"]:
+        raise ParamError(
+            f"{where}: hydraulics.engine_rated_rpm = {h['engine_rated_rpm']:g} must be above engine_peak_torque_rpm = "
+            f"{h['engine_peak_torque_rpm']:g} rpm (the full-load curve runs from peak torque to rated power)"
+        )
     if not h["engine_max_rpm"] > h["engine_idle_rpm"]:
         raise ParamError(
             f"{where}: hydraulics.engine_max_rpm = {h['engine_max_rpm']:g} must be above engine_idle_rpm = {h['engine_idle_rpm']:g} rpm"

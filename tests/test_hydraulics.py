@@ -159,7 +159,8 @@ def test_relief_opens_in_a_persistent_stall_and_pressure_stays_below_relief_plus
 def test_refuses_hydraulic_parameters_that_chatter_or_overlap():
     for override, match in ((("hydraulics.motor_shift_down_Pa", 110e5), "chatters"),
                             (("hydraulics.relief_Pa", 390e5), "cutoff_Pa"),
-                            (("hydraulics.motor_displacement_m3", -80e-6), "motor_displacement_m3")):
+                            (("hydraulics.motor_displacement_m3", -80e-6), "motor_displacement_m3"),
+                            (("hydraulics.engine_rated_rpm", 1500.0), "engine_peak_torque_rpm")):
         with pytest.raises(tdyn.ParamError, match=match):
             tdyn.load_vehicle("data/ewh35/vehicle.toml", [override])
 
