@@ -112,7 +112,7 @@ def cmd_simulate(args) -> int:
     label = f"{Path(args.vehicle).name}, {args.protocol}" + (f" R = {args.radius_m:g} m" if args.radius_m else "") + f", drive {drive}"
     out = Path(args.out)
     constant = scenario.constant(args.carrier_speed_rad_s, args.motor_torque_Nm, grade, steer_rad=steer,
-                                 pedal=args.pedal, motor_large=1.0 if args.protocol in ("fws", "4ws") else 0.0)
+                                 pedal=args.pedal, motor_large=0.0 if args.motor_auto else 1.0)
     if args.steady:
         if args.protocol not in ("straight", "fws", "4ws"):
             raise CliError(f"--steady solves a constant operating point; --protocol {args.protocol} varies in time")
@@ -147,7 +147,7 @@ def cmd_simulate(args) -> int:
             duration = 1.1 * args.distance_m / speed + 5.0
         inputs = scenario.protocol(args.protocol, duration, dt, args.carrier_speed_rad_s, args.motor_torque_Nm,
                                    args.pedal, grade, args.ramp_s, 0.0 if args.direct_start else args.idle_s,
-                                   args.stop_s)
+                                   args.stop_s, 0.0 if args.motor_auto else 1.0)
     first = jax.tree.map(lambda a: a[0], inputs)
     if args.protocol in scenario.START_STEADY:
         state0 = steady.steady_state(params, first)[0]
@@ -254,6 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="drive source (default: the file's driveline.drive)")
     s.add_argument("--pedal", type=_finite("--pedal", 0.0, 1.0), default=0.4,
                    help="walking pedal 0..1 for the hydrostatic drive (default 0.4)")
+    s.add_argument("--motor-auto", action="store_true",
+                   help="straight/--steady: let the hydrostatic motor shift with pressure (default: held at 80 mL/r)")
     s.add_argument("--idle-s", type=_finite("--idle-s", 0.0, 1e4), default=3.0,
                    help="working-cycle: engine idling with the drive engaged before the pedal ramps in [s] (default 3)")
     s.add_argument("--direct-start", action="store_true",

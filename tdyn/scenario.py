@@ -79,8 +79,10 @@ def ramp(t, start_s: float, length_s: float):
 
 
 def straight(duration_s: float, dt_s: float, carrier_speed_rad_s=3.0, motor_torque_Nm=0.0,
-             ramp_s: float = 2.0, grade_rad: float = 0.0, pedal: float = 0.4, motor_large: float = 0.0) -> Inputs:
+             ramp_s: float = 2.0, grade_rad: float = 0.0, pedal: float = 0.4, motor_large: float = 1.0) -> Inputs:
     """Straight run: steer 0; the speed, torque or pedal command ramps from 0 over ramp_s, then holds.
+    The hydrostatic motor is held at full displacement (80 mL/r, as in the seed study's tests) unless
+    motor_large = 0 lets it shift with pressure.
 
     Returns Inputs with leaves of shape [N] (N = duration_s / dt_s), steer [N, 4].
     """
@@ -155,13 +157,13 @@ START_STEADY = ("heavy-load",)
 
 
 def protocol(name: str, duration_s: float, dt_s: float, carrier_speed_rad_s=3.0, motor_torque_Nm=0.0,
-             pedal=0.4, grade_rad=0.0, ramp_s=None, idle_s=3.0, stop_s=None) -> Inputs:
+             pedal=0.4, grade_rad=0.0, ramp_s=None, idle_s=3.0, stop_s=None, motor_large=1.0) -> Inputs:
     """The inputs of a named protocol (PROTOCOLS) over duration_s at time step dt_s. ramp_s None takes
     the protocol's default (straight 2 s, working-cycle 5 s); idle_s = 0 is the direct start."""
     if name == "straight":
         ramp_s = 2.0 if ramp_s is None else ramp_s
         return straight(duration_s, dt_s, carrier_speed_rad_s, motor_torque_Nm, ramp_s=min(ramp_s, duration_s),
-                        grade_rad=grade_rad, pedal=pedal)
+                        grade_rad=grade_rad, pedal=pedal, motor_large=motor_large)
     if name == "working-cycle":
         ramp_s = 5.0 if ramp_s is None else ramp_s
         return working_cycle(duration_s, dt_s, pedal=pedal, idle_s=idle_s, ramp_s=ramp_s if idle_s > 0 else 0.0,

@@ -207,7 +207,7 @@ def test_stop_signal_brakes_the_machine_to_rest():
 def test_steady_state_agrees_with_the_end_of_a_long_rollout_and_halving_dt(steady):
     ends = {}
     for dt in (DT, DT / 2):
-        out = run(with_dt(P, dt), scenario.straight(60.0, dt, pedal=0.4))
+        out = run(with_dt(P, dt), scenario.straight(60.0, dt, pedal=0.4, motor_large=0.0))
         ends[dt] = {k: float(out[k][-1]) for k in ("front_axle_torque_Nm", "vehicle_speed_mps", "pressure_Pa")}
     for k, v in ends[DT].items():
         assert v == pytest.approx(float(steady["cruise"][k]), rel=5e-3), k
