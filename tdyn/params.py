@@ -385,29 +385,26 @@ def _cross_checks(where: str, s: dict[str, dict]) -> None:
                 raise ParamError(f"{where}: ground.{key} applies only to ground.type = 'bekker' (this file has 'hard')")
 
 
+# Pairs of hydraulic fields where the first must exceed the second: (high, low, unit, reason).
+ORDERED_HYDRAULICS = (
+    ("relief_Pa", "cutoff_Pa", "Pa", ""),
+    ("pump_n1_rpm", "pump_n0_rpm", "rpm", ""),
+    ("engine_rated_rpm", "engine_peak_torque_rpm", "rpm", " (the full-load curve runs from peak torque to rated power)"),
+    ("engine_max_rpm", "engine_idle_rpm", "rpm", ""),
+)
+
+
 def _hydraulic_checks(where: str, h: dict) -> None:
-    """The relations DESIGN 3.5 needs: a motor shift without chatter, a relief above the cut-off."""
+    """The relations DESIGN 3.5 needs: a motor shift without chatter, and the orderings above."""
     up, dn, eps = h["motor_shift_up_Pa"], h["motor_shift_down_Pa"], h["motor_eps_min"]
     if not dn < eps * up:
         raise ParamError(
             f"{where}: hydraulics.motor_shift_down_Pa = {dn:g} must be below motor_eps_min * motor_shift_up_Pa "
             f"= {eps * up:g} Pa, or the motor shift chatters (after a shift up the pressure falls to eps_min*p_up)"
         )
-    if not h["relief_Pa"] > h["cutoff_Pa"]:
-        raise ParamError(
-            f"{where}: hydraulics.relief_Pa = {h['relief_Pa']:g} must be above hydraulics.cutoff_Pa = {h['cutoff_Pa']:g} Pa"
-        )
-    if not h["pump_n1_rpm"] > h["pump_n0_rpm"]:
-        raise ParamError(f"{where}: hydraulics.pump_n1_rpm = {h['pump_n1_rpm']:g} must be above pump_n0_rpm = {h['pump_n0_rpm']:g} rpm")
-    if not h["engine_rated_rpm"] > h["engine_peak_torque_rpm"]:
-        raise ParamError(
-            f"{where}: hydraulics.engine_rated_rpm = {h['engine_rated_rpm']:g} must be above engine_peak_torque_rpm = "
-            f"{h['engine_peak_torque_rpm']:g} rpm (the full-load curve runs from peak torque to rated power)"
-        )
-    if not h["engine_max_rpm"] > h["engine_idle_rpm"]:
-        raise ParamError(
-            f"{where}: hydraulics.engine_max_rpm = {h['engine_max_rpm']:g} must be above engine_idle_rpm = {h['engine_idle_rpm']:g} rpm"
-        )
+    for hi, lo, unit, why in ORDERED_HYDRAULICS:
+        if not h[hi] > h[lo]:
+            raise ParamError(f"{where}: hydraulics.{hi} = {h[hi]:g} must be above hydraulics.{lo} = {h[lo]:g} {unit}{why}")
 
 
 def derived_k_z(tire: dict) -> float:
