@@ -1,1 +1,26 @@
-"""Parameter identification on top of tdyn (DESIGN.md section 6). Its modules arrive with the identification issue; tdyn never imports this package."""
+"""identify: parameter identification on top of tdyn (DESIGN 6).
+
+    dataset       the dataset folder (dataset.toml + CSV logs): loading, validation, resampling
+    parameters    free parameters: bounds, transforms, priors, multistart samples
+    residuals     model against measurement for all runs at once (vmap, masks, one compile)
+    optimize      Levenberg-Marquardt on forward-mode Jacobians, optax, multistart, checkpoints
+    uncertainty   covariance, intervals, correlations, identifiability (SVD)
+    synth         synthetic campaigns with a documented noise model
+    report        fit.json, the fitted vehicle TOML, plots, the summary table
+    job           the fit end to end, as `tdyn fit` runs it: `identify.fit(folder, out, FitConfig(...))`
+
+The global JAX configuration (float64, CPU device count) is the caller's: the `tdyn` entry point
+sets it; in a notebook call `jax.config.update("jax_enable_x64", True)` first.
+"""
+
+from identify.dataset import DatasetError
+from identify.dataset import load as load_dataset
+from identify.job import FitConfig, fit, prepare
+from identify.optimize import Options, ResumeError
+from identify.parameters import FreeError
+from identify.synth import SynthError, synthesize
+
+ERRORS = (DatasetError, FreeError, SynthError, ResumeError)
+
+__all__ = ["DatasetError", "ERRORS", "FitConfig", "FreeError", "Options", "ResumeError", "SynthError", "fit",
+           "load_dataset", "prepare", "synthesize"]

@@ -1,7 +1,9 @@
 """The `tdyn` command (DESIGN 7). Thin: it parses, validates, calls library functions and writes files.
 
 Every error is one line on stderr naming the file, field and valid range, with exit status 2, and
-nothing is written. Global JAX configuration (float64) is set here, at the entry point.
+nothing is written. Global JAX configuration (float64, and for `fit` the CPU cores exposed as devices)
+is set here, at the entry point. The identification commands (fit, check, synth, report) import the
+`identify` package when they run; the physics modules of tdyn never import it.
 """
 
 from __future__ import annotations
@@ -84,15 +86,11 @@ def _steer_angles(args, params):
         return np.zeros(4)
     if args.radius_m is None:
         raise CliError(f"--protocol {args.protocol} needs --radius-m (the seed study's radii: 8.8, 6.6, 4.7 m)")
-    L, t = float(params.body.wheelbase_m), float(params.body.track_m)
-    lever = L if args.protocol == "fws" else L / 2
-    if args.radius_convention == "outer-front" and not args.radius_m > math.hypot(lever, t):
-        raise CliError(f"--radius-m {args.radius_m:g} at the outer front wheel is too tight for this vehicle "
-                       f"(needs > {math.hypot(lever, t):.2f} m)")
-    R0 = float(steering.reference_radius(args.protocol, args.radius_m, L, t, args.radius_convention))
-    if not R0 > t:
-        raise CliError(f"--radius-m: reference radius {R0:.2f} m is too tight for track {t:g} m (needs > {t:g} m)")
-    return np.asarray(steering.ackermann(args.protocol, R0, L, t))
+    try:
+        return np.asarray(steering.angles(args.protocol, args.radius_m, float(params.body.wheelbase_m),
+                                          float(params.body.track_m), args.radius_convention))
+    except ValueError as err:
+        raise CliError(f"--radius-m: {err}") from None
 
 
 def cmd_simulate(args) -> int:
@@ -229,6 +227,112 @@ def cmd_study(args) -> int:
     return 0
 
 
+EPILOG_FIT = """\
+examples:
+  tdyn fit data/ewh35/campaign --out results/
+      the default free set on the shipped synthetic campaign (truth in data/ewh35/campaign/truth.toml)
+  tdyn fit data/ewh35/campaign --free ground.K_m ground.f_r=0.01:0.04 --prior ground.f_r=0.02:0.005 --out out/fit2
+      two free parameters, one with its own bounds and a Gaussian prior
+  tdyn fit data/ewh35/campaign --multistart 16 --out out/ms     16 starts spread over the bounds
+  tdyn fit data/paper2019 --out out/paper     the seed study's published numbers (steady targets)
+  tdyn fit data/ewh35/campaign --out results/ --resume          continue a killed fit
+
+free parameters are dotted vehicle fields, NAME or NAME=LO:HI (default bounds: DESIGN.md section 9).
+The default free set is ground.K_m ground.phi_deg ground.f_r tire.k_z_N_per_m tire.eta_r
+body.cog_x_m body.cog_y_m (on Bekker soil: ground.n ground.k_phi_N_per_m_n2 ground.c_Pa
+ground.phi_deg ground.K_m). Time-series runs get a sensor offset each (--no-offsets drops them).
+
+outputs in DIR: fit.json (estimates, standard errors, 95% intervals, correlations, identifiability,
+cost history, stop reason), fitted_vehicle.toml, traces.npz, measured_vs_model.png, residuals.png,
+cost.png, correlation.png, and checkpoint.json (written every iteration, for --resume).
+"""
+
+
+def _fit_config(args):
+    from identify import job, optimize
+
+    options = optimize.Options(optimizer=args.optimizer, max_iterations=args.max_iterations)
+    return job.FitConfig(free=tuple(args.free) if args.free else None, priors=tuple(args.prior),
+                         multistart=args.multistart, offsets=not args.no_offsets, gain=args.gain,
+                         huber=args.huber, dt_s=args.dt_s, vehicle=Path(args.vehicle) if args.vehicle else None,
+                         overrides=tuple(_overrides(args.set)), options=options)
+
+
+def _overrides(items):
+    from tdyn.params import parse_override
+
+    return [parse_override(x) for x in items]
+
+
+def cmd_fit(args) -> int:
+    from identify import job, report
+
+    out = Path(args.out)
+    config = _fit_config(args)
+    problem, X0 = job.prepare(args.dataset, config)
+    n = len(problem.labels)
+    kind = "steady points" if problem.static.steady else f"runs on a {problem.t.size}-step grid (dt = {problem.dt_s:g} s)"
+    print(f"fitting {', '.join(f.name for f in problem.static.free)}\n  to {n} {kind}, {problem.n_data()} data; "
+          f"{X0.shape[0]} start(s), {config.options.optimizer}; the first iteration includes the compile",
+          file=sys.stderr, flush=True)
+    result = job.fit(args.dataset, out, config, resume=args.resume, prepared=(problem, X0))
+    print(report.summary_table(result))
+    print(f"done in {result['wall_s']:.1f} s; wrote {out}/ (fit.json, fitted_vehicle.toml, plots)")
+    return 0
+
+
+def cmd_check(args) -> int:
+    from identify import dataset
+    from tdyn.params import load_vehicle
+
+    ds = dataset.load(args.dataset)
+    params = load_vehicle(ds.vehicle)
+    dataset.check_vehicle(ds, params)
+    print(f"{ds.root}: dataset {ds.name!r}, {'SYNTHETIC' if ds.synthetic else 'measured'}, vehicle {ds.vehicle}")
+    print(f"  {len(ds.runs)} runs, targets {', '.join(ds.targets)}; residual weight sigma = {ds.sigma_Nm:g} N m; "
+          f"simulation grid dt = {ds.dt_s or float(params.sim.dt_s):g} s")
+    for r in ds.runs:
+        if r.steady:
+            print(f"  {r.id:<14} steady      {len(r.points)} points  conditions: {', '.join(r.conditions) or '-'}")
+        else:
+            peak = float(abs(r.channels['front_axle_torque_Nm']).max())
+            extra = f" R {r.settings['radius_m']:g} m" if "radius_m" in r.settings else ""
+            blocks = f", {len(r.added_mass)} added mass(es)" if r.added_mass else ""
+            print(f"  {r.id:<14} {r.protocol:<5}{extra:<9} {r.duration_s:6.1f} s  {r.time_s.size:6d} samples  "
+                  f"peak |front| {peak:7.0f} N m{blocks}")
+    if ds.truth:
+        print(f"  truth: {ds.truth}")
+    print("ok")
+    return 0
+
+
+def cmd_synth(args) -> int:
+    from identify import synth
+
+    out = synth.synthesize(Path(args.vehicle), Path(args.truth), synth.read_noise(args.noise), args.seed, Path(args.out),
+                           rate_hz=args.rate_hz, overrides=_overrides(args.set),
+                           command=" ".join(["tdyn", "synth", *sys.argv[2:]]) if args.record_command else "",
+                           noise_file=Path(args.noise) if args.noise not in (None, "none") else None)
+    print(f"wrote {out}/ ({len(synth.PROGRAMME)} runs, SYNTHETIC); check it with: tdyn check {out}")
+    return 0
+
+
+def cmd_report(args) -> int:
+    import json
+
+    from identify import report
+
+    d = Path(args.dir)
+    if not (d / "fit.json").is_file():
+        raise CliError(f"{d}: no fit.json (run tdyn fit ... --out {d} first)")
+    fit = json.loads((d / "fit.json").read_text())
+    print(report.summary_table(fit))
+    if (d / "traces.npz").is_file():
+        report.plots(d, fit, d / "traces.npz")
+        print(f"redrew the plots in {d}/")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="tdyn",
@@ -293,19 +397,88 @@ def build_parser() -> argparse.ArgumentParser:
                          "(a parameter set that reproduces the published LoR endpoints)")
     st.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     st.set_defaults(func=cmd_study)
+
+    f = sub.add_parser("fit", help="identify parameters from a dataset of logs (or published steady numbers)",
+                       description="Fit free vehicle parameters to every run of a dataset at once (Levenberg-Marquardt "
+                                   "on forward-mode Jacobians), with standard errors, 95%% intervals, correlations and "
+                                   "an identifiability report.",
+                       epilog=EPILOG_FIT, formatter_class=argparse.RawDescriptionHelpFormatter)
+    f.add_argument("dataset", help="dataset folder (dataset.toml + one CSV per run; DESIGN.md section 4)")
+    f.add_argument("--free", nargs="+", metavar="FIELD[=LO:HI]", help="free parameters (replaces the default set)")
+    f.add_argument("--prior", action="append", default=[], metavar="FIELD=MEAN:SD", help="Gaussian prior on a free field")
+    f.add_argument("--multistart", type=int, default=1, metavar="N",
+                   help="N starts: the vehicle file's values, then a Halton sample of the bounds (default 1)")
+    f.add_argument("--optimizer", choices=["lm", "adam", "lbfgs"], default="lm", help="default lm (Levenberg-Marquardt)")
+    f.add_argument("--max-iterations", type=int, default=40, metavar="N", help="iteration budget (default 40)")
+    f.add_argument("--no-offsets", action="store_true", help="no per-run sensor offsets on the front-axle torque")
+    f.add_argument("--gain", action="store_true", help="fit a common gain of the front-axle torque sensor")
+    f.add_argument("--huber", type=_positive("--huber"), metavar="DELTA",
+                   help="robust Huber loss with threshold DELTA (in units of sigma_Nm)")
+    f.add_argument("--dt-s", type=_positive("--dt-s"), help="simulation grid (default: the dataset's dt_s, else the vehicle's)")
+    f.add_argument("--vehicle", help="vehicle TOML to start from (default: the one dataset.toml names)")
+    f.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a vehicle field")
+    f.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.json")
+    f.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    f.set_defaults(func=cmd_fit)
+
+    c = sub.add_parser("check", help="validate a dataset folder without fitting",
+                       description="Read and validate a dataset (dataset.toml, every CSV, the vehicle) and list its runs.")
+    c.add_argument("dataset", help="dataset folder")
+    c.set_defaults(func=cmd_check)
+
+    sy = sub.add_parser("synth", help="simulate a synthetic test campaign with a known truth",
+                        description="Simulate the seed study's test programme (straight, block rear, block front; FWS "
+                                    "and 4WS at 8.8, 6.6, 4.7 m) with the truth laid over the vehicle, add the documented "
+                                    "noise (identify/synth.py) and write a dataset folder labelled synthetic.",
+                        epilog="example:\n  tdyn synth data/ewh35/vehicle.toml --truth data/ewh35/campaign/truth.toml "
+                               "--noise data/ewh35/campaign/noise.toml --seed 1 --out out/campaign",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sy.add_argument("vehicle", help="vehicle TOML (the fit's starting values)")
+    sy.add_argument("--truth", required=True, help="partial vehicle TOML: the true values")
+    sy.add_argument("--noise", help="NOISE.toml (white_Nm, offset_Nm, road_Nm, road_band_Hz), or none "
+                                    "(default: the documented default noise)")
+    sy.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sy.add_argument("--rate-hz", type=_positive("--rate-hz"), default=100.0, help="log rate = simulation grid (default 100)")
+    sy.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a vehicle field")
+    sy.add_argument("--record-command", action="store_true", help="write this command line into the provenance")
+    sy.add_argument("--out", required=True, metavar="DIR", help="dataset folder to write (replaced atomically)")
+    sy.set_defaults(func=cmd_synth)
+
+    rp = sub.add_parser("report", help="print a fit's summary table and redraw its plots",
+                        description="Read DIR/fit.json (and traces.npz) written by tdyn fit; print the summary table "
+                                    "and redraw the plots.")
+    rp.add_argument("dir", help="the --out folder of a fit")
+    rp.set_defaults(func=cmd_report)
     return p
+
+
+def _cpu_devices() -> None:
+    """Expose the CPU cores as JAX devices (before JAX starts), so a fit spreads its runs over them."""
+    import os
+
+    if "jax" in sys.modules or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "fit":
+        _cpu_devices()
     import jax
 
     jax.config.update("jax_enable_x64", True)
     # Compiled programs are cached on disk, so a second run of the same job skips the compile.
     jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "tdyn" / "jax"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    errors: tuple = (ParamError, CliError)
+    if args.command in ("fit", "check", "synth", "report"):
+        import identify
+
+        errors += identify.ERRORS
     try:
         return args.func(args)
-    except (ParamError, CliError) as err:
+    except errors as err:
         print(f"tdyn: error: {err}", file=sys.stderr)
         return 2

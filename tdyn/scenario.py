@@ -79,15 +79,16 @@ def ramp(t, start_s: float, length_s: float):
 
 
 def straight(duration_s: float, dt_s: float, carrier_speed_rad_s=3.0, motor_torque_Nm=0.0,
-             ramp_s: float = 2.0, grade_rad: float = 0.0, pedal: float = 0.4, motor_large: float = 1.0) -> Inputs:
-    """Straight run: steer 0; the speed, torque or pedal command ramps from 0 over ramp_s, then holds.
-    The hydrostatic motor is held at full displacement (80 mL/r, as in the seed study's tests) unless
-    motor_large = 0 lets it shift with pressure.
+             ramp_s: float = 2.0, grade_rad: float = 0.0, pedal: float = 0.4, motor_large: float = 1.0,
+             idle_s: float = 0.0) -> Inputs:
+    """Straight run: steer 0; after idle_s at rest (engine idling) the speed, torque or pedal command
+    ramps from 0 over ramp_s, then holds. The hydrostatic motor is held at full displacement
+    (80 mL/r, as in the seed study's tests) unless motor_large = 0 lets it shift with pressure.
 
     Returns Inputs with leaves of shape [N] (N = duration_s / dt_s), steer [N, 4].
     """
     t = times(duration_s, dt_s)
-    r = ramp(t, 0.0, ramp_s)
+    r = ramp(t, idle_s, ramp_s)
     return _inputs(t.size, 0.0, carrier_speed_rad_s * r, motor_torque_Nm * r, grade_rad, pedal * r, 1.0, motor_large)
 
 
@@ -130,24 +131,24 @@ def heavy_load(duration_s: float, dt_s: float, grades_pct=(0.0, 8.0, 20.0, 0.0),
 
 
 def steering_cycle(dt_s: float, steer_rad, carrier_speed_rad_s=3.0, pedal=0.4, motor_large=1.0, start_s=3.0,
-                   straight_s=3.0, steer_ramp_s=3.0, circle_s=20.0, stop_s=3.0) -> Inputs:
-    """The seed study's steering cycle: from rest the drive command ramps in over start_s, the machine
+                   straight_s=3.0, steer_ramp_s=3.0, circle_s=20.0, stop_s=3.0, idle_s=0.0) -> Inputs:
+    """The seed study's steering cycle: after idle_s at rest the drive command ramps in over start_s, the machine
     runs straight for straight_s, steers in over steer_ramp_s to the angles steer_rad [4], holds the
     circle for circle_s, steers back out, runs straight for 2 s and stops (command ramped out over
     stop_s). The drive command is carrier_speed_rad_s (speed drive) or the pedal with the motor held
     at full displacement (hydrostatic). Returns Inputs [N]; `steering_cycle_circle_end_s` gives the
     end of the circle."""
-    t_in = start_s + straight_s
+    t_in = idle_s + start_s + straight_s
     t_circle_end = t_in + steer_ramp_s + circle_s
     t_stop = t_circle_end + steer_ramp_s + 2.0
     t = times(t_stop + stop_s + 1.0, dt_s)
     steer = (ramp(t, t_in, steer_ramp_s) - ramp(t, t_circle_end, steer_ramp_s))[:, None] * np.asarray(steer_rad)[None, :]
-    drive = ramp(t, 0.0, start_s) - ramp(t, t_stop, stop_s)
+    drive = ramp(t, idle_s, start_s) - ramp(t, t_stop, stop_s)
     return _inputs(t.size, steer, carrier_speed_rad_s * drive, 0.0, 0.0, pedal * drive, 1.0, motor_large)
 
 
-def steering_cycle_circle_end_s(start_s=3.0, straight_s=3.0, steer_ramp_s=3.0, circle_s=20.0) -> float:
-    return start_s + straight_s + steer_ramp_s + circle_s
+def steering_cycle_circle_end_s(start_s=3.0, straight_s=3.0, steer_ramp_s=3.0, circle_s=20.0, idle_s=0.0) -> float:
+    return idle_s + start_s + straight_s + steer_ramp_s + circle_s
 
 
 PROTOCOLS = ("straight", "working-cycle", "heavy-load", "fws", "4ws")

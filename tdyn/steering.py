@@ -47,3 +47,17 @@ def ackermann(mode: str, R0, L, t):
     front = jnp.stack([inner, outer])
     rear = -front if mode == "4ws" else jnp.zeros(2)
     return jnp.concatenate([front, rear])
+
+
+def angles(mode: str, radius_m: float, L: float, t: float, convention: str = "reference"):
+    """Steer angles [4] [rad] for a left turn of radius_m quoted in `convention`, with the tight-turn
+    checks: the outer front wheel's radius must exceed hypot(lever, t), the reference radius t.
+    Concrete numbers in, ValueError with the limit out when the turn is too tight."""
+    lever = float(_lever(mode, L))
+    if convention == "outer-front" and not radius_m > (lever * lever + t * t) ** 0.5:
+        raise ValueError(f"radius {radius_m:g} m at the outer front wheel is too tight for this vehicle "
+                         f"(needs > {(lever * lever + t * t) ** 0.5:.2f} m)")
+    R0 = float(reference_radius(mode, radius_m, L, t, convention))
+    if not R0 > t:
+        raise ValueError(f"reference radius {R0:.2f} m is too tight for track {t:g} m (needs > {t:g} m)")
+    return ackermann(mode, R0, L, t)

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-import tdyn
 from conftest import reference_vehicle
 from tdyn import driveline as dl
 

@@ -10,7 +10,6 @@ import pytest
 from jax.test_util import check_grads
 from scipy import integrate
 
-import tdyn
 from conftest import reference_vehicle
 from tdyn import ground as gr
 from tdyn import tire as tr

@@ -1,8 +1,6 @@
 """The seed study's qualitative findings (data/paper2019/findings.toml, DESIGN 1) as tests, on the
 reference vehicle's parameters, through the study's own evaluation (tdyn/study.py)."""
 
-import dataclasses
-import math
 import tomllib
 
 import jax

@@ -9,7 +9,6 @@ import pytest
 from jax.flatten_util import ravel_pytree
 from jax.test_util import check_grads
 
-import tdyn
 from conftest import reference_vehicle
 from tdyn import scenario, vehicle
 

@@ -1,0 +1,380 @@
+"""The dataset folder (DESIGN 4, 10): dataset.toml plus one CSV per run; loading, validation, resampling.
+
+dataset.toml holds name, vehicle (a path relative to the folder), synthetic (true/false), provenance,
+optionally sigma_Nm (the torque measurement noise used to weight residuals, default 10 N m), dt_s
+(the simulation grid of a fit; default the vehicle's sim.dt_s) and truth (a partial vehicle TOML
+with the true values, for synthetic campaigns), and one [[run]] table per log:
+
+    id, file, protocol            "straight", "fws", "4ws" (time series) or "steady" (one row a point)
+    radius_m, radius_convention   fws / 4ws: turning radius and "reference" or "outer-front"
+    pedal, carrier_speed_rad_s    the drive command (hydrostatic drive / prescribed-speed drive)
+    grade_pct                     road grade, uphill positive
+    idle_s, ramp_s                time at idle before the command ramps in, and the ramp length
+    straight_s, steer_ramp_s, circle_s, stop_s   the steering cycle's phases (scenario.steering_cycle)
+    [[run.added_mass]]            mass_kg, x_m, y_m, h_m: weight blocks carried in this run
+    [run.set]                     dotted vehicle fields that hold in this run ("driveline.gear_ratio")
+
+A time-series CSV has time_s (s, from the start signal, strictly increasing) and
+front_axle_torque_Nm, optionally rear_axle_torque_Nm and other logged channels. A steady CSV holds
+one row per operating point: an optional `point` label, condition columns (dotted vehicle fields,
+added_mass_kg / added_x_m / added_y_m / added_h_m for one block) and target columns with units in
+their names. Everything is checked before any model runs; every refusal is one line naming the
+file, the run or column and the valid range.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from tdyn.params import SCHEMA
+
+PROTOCOLS = ("straight", "fws", "4ws", "steady")
+TIME_SERIES = ("straight", "fws", "4ws")
+CONVENTIONS = ("reference", "outer-front")
+# Channels a fit compares with the model (CSV column = model output).
+TARGETS = ("front_axle_torque_Nm", "rear_axle_torque_Nm")
+ADDED = {"added_mass_kg": "mass_kg", "added_x_m": "x_m", "added_y_m": "y_m", "added_h_m": "h_m"}
+# A drive torque of this machine class is 10^2..10^4 N m; a log that never passes this peak is in kN m.
+MIN_PEAK_TORQUE_NM = 50.0
+MAX_TORQUE_NM = 1e5
+DEFAULT_SIGMA_NM = 10.0
+
+RUN_NUMBERS = {  # field: (default, lo, hi)
+    "radius_m": (None, 1.0, 1000.0),
+    "pedal": (0.4, 0.0, 1.0),
+    "carrier_speed_rad_s": (3.0, 0.0, 50.0),
+    "grade_pct": (0.0, -60.0, 60.0),
+    "idle_s": (1.5, 0.0, 600.0),
+    "ramp_s": (2.5, 0.0, 60.0),
+    "straight_s": (1.5, 0.0, 600.0),
+    "steer_ramp_s": (1.5, 0.0, 60.0),
+    "circle_s": (5.0, 0.0, 3600.0),
+    "stop_s": (1.5, 0.0, 60.0),
+}
+RUN_KEYS = {"id", "file", "protocol", "radius_convention", "added_mass", "set", "source", *RUN_NUMBERS}
+TOP_KEYS = {"name", "vehicle", "synthetic", "provenance", "sigma_Nm", "dt_s", "truth", "noise", "run"}
+
+
+class DatasetError(ValueError):
+    """A dataset that cannot be used: the message is one line naming the file, run, column and range."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One log. Time-series runs hold time_s [n] and channels {name: [n]}; steady runs hold one row a
+    point in `rows` (condition columns as floats) and their target channels in `channels`."""
+
+    id: str
+    file: Path
+    protocol: str
+    settings: dict  # RUN_NUMBERS values, radius_convention
+    added_mass: tuple  # ({mass_kg, x_m, y_m, h_m}, ...)
+    fields: dict  # dotted vehicle field -> value held in this run
+    time_s: np.ndarray | None
+    channels: dict
+    points: tuple = ()  # steady: point labels
+    conditions: dict = dataclasses.field(default_factory=dict)  # steady: column -> [points]
+
+    @property
+    def steady(self) -> bool:
+        return self.protocol == "steady"
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.time_s[-1]) if self.time_s is not None else 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    name: str
+    root: Path
+    vehicle: Path
+    synthetic: bool
+    provenance: str
+    sigma_Nm: float
+    dt_s: float | None
+    truth: Path | None
+    noise: dict
+    runs: tuple[Run, ...]
+
+    @property
+    def targets(self) -> tuple[str, ...]:
+        """The target channels present in every run of the dataset's kind, in TARGETS order."""
+        return tuple(t for t in TARGETS if any(t in r.channels for r in self.runs))
+
+
+def _err(where, msg):
+    raise DatasetError(f"{where}: {msg}")
+
+
+def _number(where, key, v, lo, hi):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        _err(where, f"{key} must be a number, got {v!r}")
+    v = float(v)
+    if not math.isfinite(v) or not lo <= v <= hi:
+        _err(where, f"{key} = {v:g} is outside the valid range [{lo:g}, {hi:g}]")
+    return v
+
+
+def _field_spec(where, name):
+    parts = name.split(".")
+    if len(parts) != 2 or parts[0] not in SCHEMA or parts[1] not in SCHEMA[parts[0]]:
+        _err(where, f"unknown vehicle field {name!r} (a dotted name such as body.cog_x_m)")
+    return SCHEMA[parts[0]][parts[1]]
+
+
+def _field_value(where, name, v):
+    spec = _field_spec(where, name)
+    v = _number(where, name, v, -math.inf, math.inf)
+    if not spec.contains(v):
+        _err(where, f"{name} = {v:g} is outside the valid range {spec.range_text()}")
+    return v
+
+
+def _added(where, table):
+    spec = SCHEMA["body.added_mass"]
+    if not isinstance(table, dict):
+        _err(where, "added_mass must be a table of mass_kg, x_m, y_m, h_m")
+    unknown = set(table) - set(spec)
+    if unknown:
+        _err(where, f"unknown added_mass field {sorted(unknown)[0]!r}; known: {', '.join(spec)}")
+    out = {}
+    for key, s in spec.items():
+        if key not in table and s.default is None:
+            _err(where, f"added_mass needs {key}")
+        v = _number(where, f"added_mass.{key}", table.get(key, s.default), -math.inf, math.inf)
+        if not s.contains(v):
+            _err(where, f"added_mass.{key} = {v:g} is outside the valid range {s.range_text()}")
+        out[key] = v
+    return out
+
+
+def read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
+    try:
+        with open(path, newline="") as fh:
+            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: no such file (named by dataset.toml)") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{path}: cannot read: {err}") from None
+    if not rows:
+        _err(path, "empty file: expected a header row and data rows")
+    header = [h.strip() for h in rows[0]]
+    if len(set(header)) != len(header):
+        dup = next(h for h in header if header.count(h) > 1)
+        _err(path, f"column {dup!r} appears twice")
+    body = rows[1:]
+    if not body:
+        _err(path, "no data rows under the header")
+    for i, r in enumerate(body, start=2):
+        if len(r) != len(header):
+            _err(path, f"line {i} has {len(r)} fields, the header has {len(header)}")
+    return header, body
+
+
+def _column(path, header, body, name):
+    j = header.index(name)
+    out = np.empty(len(body))
+    for i, r in enumerate(body):
+        try:
+            out[i] = float(r[j])
+        except ValueError:
+            _err(path, f"column {name!r}, line {i + 2}: {r[j]!r} is not a number")
+        if not math.isfinite(out[i]):
+            _err(path, f"column {name!r}, line {i + 2}: {r[j].strip()} (NaN and inf are not valid data; "
+                       "drop the row or fill the gap)")
+    return out
+
+
+def _check_torque(path, name, v, moving):
+    peak = float(np.max(np.abs(v)))
+    if peak > MAX_TORQUE_NM:
+        _err(path, f"column {name!r} reaches |{peak:g}| N m, above {MAX_TORQUE_NM:g} N m: is it in N mm?")
+    if moving and peak < MIN_PEAK_TORQUE_NM:
+        _err(path, f"column {name!r} never exceeds |{peak:g}| N m while driving; axle torques of this machine "
+                   f"are 10^2..10^4 N m (valid peak >= {MIN_PEAK_TORQUE_NM:g} N m): is it in kN m?")
+
+
+def _time_series(path, header, body):
+    for need in ("time_s", "front_axle_torque_Nm"):
+        if need not in header:
+            hint = [h for h in header if h.startswith(need.split("_N")[0].split("_s")[0])]
+            _err(path, f"missing column {need!r}" + (f" (found {', '.join(hint)}: units go in the name, "
+                                                         f"{need})" if hint else f"; columns: {', '.join(header)}"))
+    t = _column(path, header, body, "time_s")
+    if len(t) < 2:
+        _err(path, "a time series needs at least two rows")
+    bad = np.nonzero(np.diff(t) <= 0)[0]
+    if bad.size:
+        i = int(bad[0])
+        _err(path, f"time_s is not strictly increasing: line {i + 3} has {t[i + 1]:g} s after {t[i]:g} s")
+    if t[0] < 0:
+        _err(path, f"time_s starts at {t[0]:g} s; it counts from the start signal (valid: >= 0)")
+    channels = {h: _column(path, header, body, h) for h in header if h != "time_s"}
+    for name in TARGETS:
+        if name in channels:
+            _check_torque(path, name, channels[name], moving=True)
+    return t, channels
+
+
+def _steady(path, header, body):
+    targets = [h for h in header if h in TARGETS]
+    if not targets:
+        _err(path, f"a steady run needs a target column ({' or '.join(TARGETS)}); columns: {', '.join(header)}")
+    points = tuple(r[header.index("point")].strip() for r in body) if "point" in header else tuple(
+        f"point {i + 1}" for i in range(len(body)))
+    conditions = {}
+    for h in header:
+        if h == "point" or h in targets:
+            continue
+        if h in ADDED:
+            col = _column(path, header, body, h)
+            spec = SCHEMA["body.added_mass"][ADDED[h]]
+        else:
+            spec = _field_spec(f"{path}: column {h!r}", h)
+            col = _column(path, header, body, h)
+        for i, v in enumerate(col):
+            if not spec.contains(v):
+                _err(path, f"column {h!r}, line {i + 2}: {v:g} is outside the valid range {spec.range_text()}")
+        conditions[h] = col
+    if conditions.keys() & ADDED.keys() and "added_mass_kg" not in conditions:
+        _err(path, "added_x_m / added_y_m / added_h_m need an added_mass_kg column")
+    channels = {h: _column(path, header, body, h) for h in targets}
+    for name, v in channels.items():
+        _check_torque(path, name, v, moving=False)
+    return points, conditions, channels
+
+
+def _run(root: Path, where: str, table: dict) -> Run:
+    if not isinstance(table, dict):
+        _err(where, "each [[run]] must be a table")
+    unknown = set(table) - RUN_KEYS
+    if unknown:
+        _err(where, f"unknown field {sorted(unknown)[0]!r}; known: {', '.join(sorted(RUN_KEYS))}")
+    for key in ("id", "file", "protocol"):
+        if key not in table:
+            _err(where, f"missing field {key!r}")
+        if not isinstance(table[key], str) or not table[key]:
+            _err(where, f"{key} must be a non-empty string")
+    rid, protocol = table["id"], table["protocol"]
+    where = f"{where} (id {rid!r})"
+    if protocol not in PROTOCOLS:
+        _err(where, f"unknown protocol {protocol!r}; known: {', '.join(PROTOCOLS)}")
+    settings = {}
+    for key, (default, lo, hi) in RUN_NUMBERS.items():
+        if key in table:
+            settings[key] = _number(where, key, table[key], lo, hi)
+        elif default is not None:
+            settings[key] = default
+    conv = table.get("radius_convention", "reference")
+    if conv not in CONVENTIONS:
+        _err(where, f"radius_convention {conv!r} is not one of {', '.join(CONVENTIONS)}")
+    settings["radius_convention"] = conv
+    if protocol in ("fws", "4ws") and "radius_m" not in settings:
+        _err(where, f"protocol {protocol} needs radius_m (the seed study's radii: 8.8, 6.6, 4.7 m)")
+    if protocol not in ("fws", "4ws") and "radius_m" in settings:
+        _err(where, f"radius_m applies to protocol fws or 4ws, not {protocol}")
+    added = table.get("added_mass", [])
+    if not isinstance(added, list):
+        _err(where, "added_mass must be an array of tables ([[run.added_mass]])")
+    added = tuple(_added(f"{where} added_mass {i + 1}", a) for i, a in enumerate(added))
+    fields = table.get("set", {})
+    if not isinstance(fields, dict):
+        _err(where, "set must be a table of dotted vehicle fields")
+    fields = {k: _field_value(f"{where} set", k, v) for k, v in fields.items()}
+    path = root / table["file"]
+    header, body = read_csv(path)
+    if protocol == "steady":
+        points, conditions, channels = _steady(path, header, body)
+        return Run(rid, path, protocol, settings, added, fields, None, channels, points, conditions)
+    t, channels = _time_series(path, header, body)
+    return Run(rid, path, protocol, settings, added, fields, t, channels)
+
+
+def load(folder: str | Path) -> Dataset:
+    """Read and validate a dataset folder. Raises DatasetError (one line) on the first problem."""
+    root = Path(folder)
+    meta_path = root / "dataset.toml"
+    if not root.is_dir():
+        _err(root, "no such dataset folder")
+    try:
+        meta = tomllib.loads(meta_path.read_text())
+    except FileNotFoundError:
+        raise DatasetError(f"{meta_path}: no such file (a dataset folder holds dataset.toml and its CSVs)") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{meta_path}: malformed TOML: {err}") from None
+    unknown = set(meta) - TOP_KEYS
+    if unknown:
+        _err(meta_path, f"unknown field {sorted(unknown)[0]!r}; known: {', '.join(sorted(TOP_KEYS))}")
+    for key in ("name", "vehicle"):
+        if not isinstance(meta.get(key), str):
+            _err(meta_path, f"missing field {key!r} (a string)")
+    vehicle = root / meta["vehicle"]
+    if not vehicle.is_file():
+        _err(meta_path, f"vehicle = {meta['vehicle']!r}: no such file {vehicle}")
+    synthetic = meta.get("synthetic", False)
+    if not isinstance(synthetic, bool):
+        _err(meta_path, "synthetic must be true or false")
+    sigma = _number(meta_path, "sigma_Nm", meta.get("sigma_Nm", DEFAULT_SIGMA_NM), 1e-3, 1e4)
+    dt = meta.get("dt_s")
+    if dt is not None:
+        spec = SCHEMA["sim"]["dt_s"]
+        dt = _number(meta_path, "dt_s", dt, spec.lo, spec.hi)
+    truth = root / meta["truth"] if isinstance(meta.get("truth"), str) else None
+    if truth is not None and not truth.is_file():
+        _err(meta_path, f"truth = {meta['truth']!r}: no such file {truth}")
+    runs_raw = meta.get("run", [])
+    if not isinstance(runs_raw, list) or not runs_raw:
+        _err(meta_path, "no runs: add one [[run]] table per log (id, file, protocol)")
+    runs = []
+    seen: dict[str, int] = {}
+    for i, table in enumerate(runs_raw):
+        where = f"{meta_path}: run {i + 1}"
+        rid = table.get("id") if isinstance(table, dict) else None
+        if isinstance(rid, str) and rid in seen:
+            _err(where, f"duplicate run id {rid!r} (also run {seen[rid] + 1}); ids must be unique")
+        if isinstance(rid, str):
+            seen[rid] = i
+        runs.append(_run(root, where, table))
+    kinds = {r.steady for r in runs}
+    if len(kinds) > 1:
+        _err(meta_path, "mixes steady and time-series runs; put them in two datasets")
+    return Dataset(meta["name"], root, vehicle, synthetic, str(meta.get("provenance", "")).strip(), sigma, dt,
+                   truth, dict(meta.get("noise", {})), tuple(runs))
+
+
+def check_vehicle(ds: Dataset, params) -> None:
+    """Checks that need the vehicle: steady runs with a prescribed speed, time series with a drive."""
+    if not ds.runs[0].steady and params.driveline.drive == "torque":
+        _err(ds.vehicle, "driveline.drive = 'torque' cannot follow a logged protocol; use 'speed' or 'hydrostatic'")
+
+
+def grid(ds: Dataset, dt_s: float) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+    """Resample every time-series run onto the simulation grid t_k = k*dt_s, padded to one length.
+
+    Returns (t [N], values, masks): values[c] [R, N] is target c of ds.targets interpolated onto the
+    grid; masks[c] [R, N] is 1 where the run logged that channel (inside its time span), 0 in the
+    padding.
+    """
+    n = [int(math.floor(r.duration_s / dt_s + 1e-9)) + 1 for r in ds.runs]
+    N = max(n)
+    t = np.arange(N) * dt_s
+    values, masks = [], []
+    for name in ds.targets:
+        V, M = np.zeros((len(ds.runs), N)), np.zeros((len(ds.runs), N))
+        for i, r in enumerate(ds.runs):
+            if name not in r.channels:
+                continue
+            inside = (t >= r.time_s[0] - 1e-9) & (t <= r.time_s[-1] + 1e-9)
+            V[i] = np.where(inside, np.interp(t, r.time_s, r.channels[name]), 0.0)
+            M[i] = inside
+        values.append(V)
+        masks.append(M)
+    return t, values, masks
+

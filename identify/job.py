@@ -1,0 +1,98 @@
+"""The fit job end to end (what `tdyn fit` runs, and the notebooks call): load and check the dataset,
+build the batched problem, optimise from one or more starts with a checkpoint per iteration,
+analyse the uncertainty at the best optimum and write everything atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from identify import dataset, optimize, parameters, report, residuals, uncertainty
+from tdyn import files
+from tdyn.params import load_vehicle
+
+CHECKPOINT = "checkpoint.json"
+
+
+@dataclasses.dataclass
+class FitConfig:
+    free: tuple[str, ...] | None = None  # None: parameters.DEFAULT_FREE (DEFAULT_FREE_BEKKER on soft soil)
+    priors: tuple[str, ...] = ()
+    multistart: int = 1
+    offsets: bool = True
+    gain: bool = False
+    huber: float | None = None
+    dt_s: float | None = None
+    vehicle: Path | None = None  # default: the dataset's vehicle
+    overrides: tuple = ()
+    options: optimize.Options = dataclasses.field(default_factory=optimize.Options)
+
+
+class Progress:
+    """One line per iteration on stderr: a bar over the iteration budget, the best cost and timing."""
+
+    def __init__(self, max_iterations: int, stream=sys.stderr, width: int = 24):
+        self.max, self.stream, self.width = max_iterations, stream, width
+        self.t0 = time.perf_counter()
+
+    def __call__(self, state: optimize.FitState, seconds: float) -> None:
+        k = state.iteration
+        filled = int(round(self.width * min(k, self.max) / self.max))
+        done = int(np.sum(state.done))
+        best = float(np.min(state.cost))
+        self.stream.write(f"  [{'#' * filled}{'.' * (self.width - filled)}] iteration {k:3d}/{self.max}  "
+                          f"cost {best:.6g}  lambda {float(np.min(state.lam)):.2g}  "
+                          f"{done}/{state.x.shape[0]} stopped  {seconds:.1f} s/it  ({time.perf_counter() - self.t0:.0f} s)\n")
+        self.stream.flush()
+
+
+def prepare(folder, config: FitConfig):
+    ds = dataset.load(folder)
+    params = load_vehicle(config.vehicle or ds.vehicle, list(config.overrides))
+    dataset.check_vehicle(ds, params)
+    names = config.free or (parameters.DEFAULT_FREE_BEKKER if params.ground.type == "bekker" else parameters.DEFAULT_FREE)
+    free = parameters.parse_free(names, params.ground.type, config.priors)
+    if params.ground.type == "hard":
+        bekker = [f.name for f in free if f.name.split(".")[1] in ("n", "k_c_N_per_m_n1", "k_phi_N_per_m_n2")]
+        if bekker:
+            raise parameters.FreeError(f"--free {bekker[0]}: a Bekker field, but the vehicle's ground.type is 'hard'")
+    problem = residuals.build(ds, params, free, config.offsets, config.gain, config.huber, config.dt_s)
+    X0 = problem.x0(parameters.multistart(free, params, config.multistart))
+    return problem, X0
+
+
+def fit(folder, out, config: FitConfig = FitConfig(), resume: bool = False, progress: bool = True,
+        prepared=None) -> dict:
+    """Fit a dataset folder and write fit.json, fitted_vehicle.toml, traces.npz and plots to out.
+    `prepared`: the (problem, X0) of prepare(folder, config), when the caller already built it."""
+    t0 = time.perf_counter()
+    out = Path(out)
+    problem, X0 = prepared or prepare(folder, config)
+    cb = Progress(config.options.max_iterations) if progress else None
+    state, r, J, y = optimize.run(problem, X0, config.options, out / CHECKPOINT, resume, cb)
+    P = problem.n_phys
+    theta = np.asarray(parameters.to_theta(problem.static.free, state.x[:, :P]))
+    same = optimize.same_optimum(state, theta)
+    best = int(np.argmin(state.cost))
+    analysis = uncertainty.analyse(problem, state.x[best], r[best], J[best])
+    estimates = {f.name: float(v) for f, v in zip(problem.static.free, analysis["theta"])}
+    vehicle_path = Path(config.vehicle or problem.dataset.vehicle)
+    files.atomic_write_text(out / "fitted_vehicle.toml", report.fitted_vehicle_toml(vehicle_path, estimates))
+    report.write_traces(out / "traces.npz", problem, y[best], state.x[best])
+    result = report.fit_json(problem, state, best, analysis, config.options,
+                             np.asarray(parameters.to_theta(problem.static.free, X0[:, :P])), same,
+                             time.perf_counter() - t0, "fitted_vehicle.toml")
+    rms = {}
+    tr = np.load(out / "traces.npz")
+    for j, lab in enumerate(problem.labels):
+        m = tr["mask"][:, j] > 0
+        rms[lab] = float(np.sqrt(np.mean((tr["model"][:, j] - tr["measured"][:, j])[m] ** 2))) if m.any() else None
+    result["residual_rms_Nm"] = rms
+    files.write_json(out / "fit.json", result)
+    report.plots(out, result, out / "traces.npz")
+    return result

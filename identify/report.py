@@ -1,0 +1,248 @@
+"""What a fit writes (DESIGN 4): fit.json, the fitted vehicle TOML, traces.npz and the plots, all
+atomically, and the summary table that `tdyn fit` and `tdyn report` print.
+
+fit.json: {"parameters": {name: {"estimate", "stderr", "ci95": [lo, hi], "start", "bounds", "truth"?,
+"error_rel"?}}, "nuisance", "cost", "cost_history", "stop_reason", "iterations", "multistart",
+"correlation": {"names", "matrix"}, "identifiability", "lumped", "residuals" (RMS per run) ...},
+keyed by the dotted field names. traces.npz holds the measured and fitted channels for plots.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+
+from tdyn import files
+from tdyn.params import dumps_toml, read_toml
+
+
+def _f(v):
+    return None if v is None or not math.isfinite(float(v)) else float(v)
+
+
+def truth_values(ds, names) -> dict:
+    if ds.truth is None:
+        return {}
+    raw = read_toml(ds.truth)
+    out = {}
+    for name in names:
+        section, key = name.split(".")
+        if key in raw.get(section, {}):
+            out[name] = float(raw[section][key])
+    return out
+
+
+def lumped(problem, theta, cov_theta) -> dict:
+    """k_c/b + k_phi with its standard error where a Bekker modulus is free (uncertainty.lumped_notes)."""
+    import jax
+
+    from tdyn import loads, tire
+    from tdyn.params import set_field
+
+    names = [f.name for f in problem.static.free]
+    kc, kp = "ground.k_c_N_per_m_n1", "ground.k_phi_N_per_m_n2"
+    if problem.base.ground.type != "bekker" or not ({kc, kp} & set(names)):
+        return {}
+    p = problem.base
+    for n, v in zip(names, theta):
+        p = set_field(p, n, v)
+    mp = loads.mass_properties(p.body)
+    c = tire.contact(p.tire, loads.wheel_loads(p.body, mp, 0.0, 0.0, 0.0))
+    b = float(np.mean(np.minimum(np.asarray(c.X), np.asarray(c.Y))))
+    grad = np.array([1.0 / b if n == kc else 1.0 if n == kp else 0.0 for n in names])
+    value = float(jax.device_get(p.ground.k_c_N_per_m_n1)) / b + float(jax.device_get(p.ground.k_phi_N_per_m_n2))
+    var = float(grad @ cov_theta @ grad)
+    return {"k_c/b + k_phi": {"estimate": value, "stderr": _f(math.sqrt(var)) if var >= 0 else None,
+                              "b_m": b, "unit": "N/m^(n+2)"}}
+
+
+def fit_json(problem, state, best, analysis, options, starts, same, wall_s, fitted_vehicle) -> dict:
+    free = problem.static.free
+    names = [f.name for f in free]
+    truth = truth_values(problem.dataset, names)
+    params = {}
+    for i, f in enumerate(free):
+        est = float(analysis["theta"][i])
+        entry = {"estimate": est, "stderr": _f(analysis["stderr"][i]),
+                 "ci95": [_f(analysis["ci95"][i, 0]), _f(analysis["ci95"][i, 1])],
+                 "start": float(starts[best, i]), "bounds": [f.lo, f.hi], "transform": f.transform}
+        if f.prior_sd is not None:
+            entry["prior"] = {"mean": f.prior_mean, "sd": f.prior_sd}
+        if f.name in truth:
+            t = truth[f.name]
+            entry["truth"] = t
+            entry["error_rel"] = (est - t) / t if t else est - t
+            lo, hi = entry["ci95"]
+            entry["truth_in_ci95"] = bool(lo is not None and lo <= t <= hi)
+        params[f.name] = entry
+    nuis = {n: {"estimate": float(v), "stderr": _f(s)} for n, v, s in
+            zip(problem.nuisance_names, analysis["nuisance"], analysis["nuisance_stderr"])}
+    cov = analysis["correlation"] * np.outer(analysis["stderr"], analysis["stderr"])
+    return {
+        "dataset": str(problem.dataset.root), "vehicle": str(problem.dataset.vehicle),
+        "synthetic": problem.dataset.synthetic, "fitted_vehicle": fitted_vehicle,
+        "parameters": params, "nuisance": nuis,
+        "cost": float(state.cost[best]), "stop_reason": state.reason[best], "iterations": state.iteration,
+        "cost_history": [float(h[best]) for h in state.history], "optimizer": options.optimizer,
+        "multistart": {"starts": int(state.x.shape[0]), "best": int(best), "same_optimum": int(np.sum(same)),
+                       "costs": [float(c) for c in state.cost], "stop_reasons": list(state.reason)},
+        "n_data": analysis["n_data"], "dof": analysis["dof"], "residual_scale": _f(analysis["residual_scale"]),
+        "sigma_Nm": problem.static.sigma, "covariance_method": analysis["covariance_method"],
+        "correlation": {"names": names, "matrix": [[_f(v) for v in row] for row in analysis["correlation"]]},
+        "identifiability": analysis["identifiability"],
+        "lumped": lumped(problem, analysis["theta"], np.nan_to_num(cov)),
+        "dt_s": problem.dt_s, "wall_s": wall_s,
+    }
+
+
+def fitted_vehicle_toml(vehicle: Path, estimates: dict) -> str:
+    raw = read_toml(vehicle)
+    for name, v in estimates.items():
+        section, key = name.split(".")
+        raw.setdefault(section, {})[key] = float(v)
+    head = f"# Fitted by tdyn fit: {vehicle.name} with the estimates of fit.json ({', '.join(estimates)}).\n"
+    return head + dumps_toml(raw)
+
+
+def write_traces(path: Path, problem, y: np.ndarray, x: np.ndarray) -> None:
+    P, n = problem.n_phys, problem.static.n_entries
+    off = x[P:P + n] if problem.static.offsets else np.zeros(n)
+    g = x[-1] if problem.static.gain else 1.0
+    buf = io.BytesIO()
+    np.savez(buf, t=problem.t, measured=np.asarray(problem.arrays.data)[:, :n], mask=np.asarray(problem.arrays.mask)[:, :n],
+             model=g * y[:, :n] + np.where(np.arange(y.shape[0])[:, None, None] == 0, off[None, :, None], 0.0),
+             labels=np.array(problem.labels), targets=np.array(problem.static.targets))
+    files.atomic_write_bytes(path, buf.getvalue())
+
+
+def summary_table(fit: dict) -> str:
+    rows = [("parameter", "estimate", "std error", "95% interval", "truth", "error")]
+    for name, p in fit["parameters"].items():
+        ci = p["ci95"]
+        rows.append((name, f"{p['estimate']:.6g}", "-" if p["stderr"] is None else f"{p['stderr']:.3g}",
+                     "-" if ci[0] is None else f"[{ci[0]:.6g}, {ci[1]:.6g}]",
+                     f"{p['truth']:.6g}" if "truth" in p else "-",
+                     f"{100 * p['error_rel']:+.3f}%" if "error_rel" in p else "-"))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    ms = fit["multistart"]
+    lines.append("")
+    lines.append(f"cost {fit['cost']:.6g} after {fit['iterations']} iterations, stopped on {fit['stop_reason']!r}"
+                 + (f"; {ms['same_optimum']} of {ms['starts']} starts reached this optimum" if ms["starts"] > 1 else ""))
+    scale = fit["residual_scale"]
+    lines.append(f"{fit['n_data']} data, {fit['dof']} degrees of freedom, residual RMS "
+                 + ("-" if scale is None else f"{scale * fit['sigma_Nm']:.3g} N m") + f"; covariance {fit['covariance_method']}")
+    ident = fit["identifiability"]
+    weak = [d for d in ident["directions"] if d["status"] != "determined"]
+    if weak:
+        lines.append("identifiability: the data do not pin down these combinations of relative changes:")
+        for d in weak:
+            sd = "-" if d["sd"] is None else f"{d['sd']:.3g}"
+            lines.append(f"  {d['status']}: {d['text']}  (singular value ratio {d['relative']:.2g}, sd {sd})")
+        lines.append(f"  so these are not determined by the data alone: {', '.join(ident['poorly_determined'])}")
+    else:
+        lines.append("identifiability: every free parameter is determined by the data")
+    for note in ident["notes"]:
+        lines.append(f"note: {note}")
+    for k, v in fit.get("lumped", {}).items():
+        lines.append(f"lumped: {k} = {v['estimate']:.6g} {v['unit']} (std error {v['stderr']:.3g}, b = {v['b_m']:.3f} m)")
+    return "\n".join(lines)
+
+
+def plots(out: Path, fit: dict, traces_path: Path) -> None:
+    """measured_vs_model.png, residuals.png, cost.png, correlation.png in out."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tr = np.load(traces_path)
+    t, meas, model, mask = tr["t"], tr["measured"], tr["model"], tr["mask"] > 0
+    labels, targets = [str(s) for s in tr["labels"]], [str(s) for s in tr["targets"]]
+    steady = t.size == 1
+    if steady:
+        fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+        xs = np.arange(len(labels))
+        for c, name in enumerate(targets):
+            m = mask[c, :, 0]
+            ax.plot(xs[m], meas[c, m, 0], "o", ms=9, mfc="none", label=f"{name} target")
+            ax.plot(xs[m], model[c, m, 0], "x", ms=9, label=f"{name} fitted model")
+        ax.set_xticks(xs, labels, rotation=20, ha="right")
+        ax.set_ylabel("torque [N m]")
+        ax.set_title("steady targets and the fitted model")
+        ax.legend()
+        ax.grid(alpha=0.3)
+        _save(fig, out / "measured_vs_model.png")
+        fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
+        for c, name in enumerate(targets):
+            m = mask[c, :, 0]
+            ax.bar(xs[m] + 0.2 * c, (model - meas)[c, m, 0], width=0.2, label=name)
+        ax.set_xticks(xs, labels, rotation=20, ha="right")
+        ax.set_ylabel("model - target [N m]")
+        ax.axhline(0, color="k", lw=0.8)
+        ax.legend()
+        _save(fig, out / "residuals.png")
+    else:
+        R = len(labels)
+        cols = min(3, R)
+        rows = math.ceil(R / cols)
+        for kind in ("measured_vs_model", "residuals"):
+            fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.6 * rows), squeeze=False, sharex=True,
+                                     constrained_layout=True)
+            for j in range(rows * cols):
+                ax = axes.flat[j]
+                if j >= R:
+                    ax.axis("off")
+                    continue
+                m = mask[0, j]
+                if kind == "measured_vs_model":
+                    ax.plot(t[m], meas[0, j, m], color="0.6", lw=0.6, label="measured")
+                    ax.plot(t[m], model[0, j, m], color="C3", lw=1.2, label="fitted model")
+                    ax.set_ylabel("front-axle torque [N m]", fontsize=8)
+                else:
+                    ax.plot(t[m], meas[0, j, m] - model[0, j, m], color="C0", lw=0.6)
+                    ax.axhline(0, color="k", lw=0.8)
+                    ax.set_ylabel("measured - model [N m]", fontsize=8)
+                ax.set_title(labels[j], fontsize=9)
+                ax.grid(alpha=0.3)
+                if j >= R - cols:
+                    ax.set_xlabel("time [s]")
+            if kind == "measured_vs_model":
+                axes.flat[0].legend(fontsize=8)
+            fig.suptitle("front-axle torque: measured and fitted model" if kind == "measured_vs_model"
+                         else "residuals (measured - fitted model)")
+            _save(fig, out / f"{kind}.png")
+    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    hist = np.asarray(fit["cost_history"])
+    ax.semilogy(np.arange(hist.size), np.maximum(hist, 1e-300), "o-")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("cost  F = |r|^2 / 2  [-]")
+    ax.set_title(f"cost history ({fit['optimizer']}, stopped on {fit['stop_reason']})")
+    ax.grid(alpha=0.3, which="both")
+    _save(fig, out / "cost.png")
+    names = fit["correlation"]["names"]
+    M = np.array([[np.nan if v is None else v for v in row] for row in fit["correlation"]["matrix"]], float)
+    fig, ax = plt.subplots(figsize=(1.0 + 0.8 * len(names), 0.6 + 0.8 * len(names)), constrained_layout=True)
+    im = ax.imshow(M, vmin=-1, vmax=1, cmap="RdBu_r")
+    ax.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=8)
+    ax.set_yticks(range(len(names)), names, fontsize=8)
+    for i in range(len(names)):
+        for j in range(len(names)):
+            if np.isfinite(M[i, j]):
+                ax.text(j, i, f"{M[i, j]:.2f}", ha="center", va="center", fontsize=7)
+    fig.colorbar(im, ax=ax, label="correlation [-]")
+    ax.set_title("parameter correlations")
+    _save(fig, out / "correlation.png")
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    files.atomic_write_bytes(path, buf.getvalue())

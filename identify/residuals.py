@@ -1,0 +1,291 @@
+"""Model against measurement for every run at once (DESIGN 6): one vmapped, jitted function.
+
+Each run of a dataset becomes one entry of a batch: its vehicle parameters (the vehicle file, the
+run's own fields and added masses, then the free parameters), its driver inputs rebuilt from the
+protocol settings (`run_inputs`, shared with synth.py so a synthetic log and its fit see the same
+inputs) and its logs resampled onto the simulation grid, padded to one length with masks. A time
+series is a rollout from rest; a steady run is one steady state per point (prescribed-speed drive at
+the run's carrier speed: in a steady state the axle torques do not depend on which source holds it).
+
+The weighted residual of target channel c, run r, sample k is
+    e = mask * (g * y_model + o_r * [c is front] - y_measured) / sigma,
+optionally passed through the Huber function (r = psi(e), sum r^2 / 2 = sum huber(e)), plus one
+residual (theta_i - mean_i) / sd_i per Gaussian prior. `evaluate` returns the residuals and their
+Jacobian: forward mode (jax.jacfwd) through the rollouts for the physical parameters, closed form for
+the linear nuisance parameters (offsets, gain), so they cost nothing extra.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from identify import parameters as prm
+from identify.dataset import ADDED, Dataset, Run, grid
+from tdyn import scenario, simulate, steady, steering
+from tdyn.params import VehicleParams, get_field, pytree_dataclass, set_field
+from tdyn.vehicle import initial_state
+
+
+def run_inputs(run: Run, params: VehicleParams, dt_s: float, n_steps: int) -> scenario.Inputs:
+    """The driver inputs [n_steps] of a time-series run, from its protocol settings (dataset.py)."""
+    s = run.settings
+    if run.protocol == "straight":
+        return scenario.straight(n_steps * dt_s, dt_s, s["carrier_speed_rad_s"], ramp_s=s["ramp_s"],
+                                 grade_rad=math.atan(s["grade_pct"] / 100.0), pedal=s["pedal"], idle_s=s["idle_s"])
+    angles = np.asarray(steering.angles(run.protocol, s["radius_m"], float(params.body.wheelbase_m),
+                                        float(params.body.track_m), s["radius_convention"]))
+    u = scenario.steering_cycle(dt_s, angles, s["carrier_speed_rad_s"], s["pedal"], start_s=s["ramp_s"],
+                                straight_s=s["straight_s"], steer_ramp_s=s["steer_ramp_s"], circle_s=s["circle_s"],
+                                stop_s=s["stop_s"], idle_s=s["idle_s"])
+    n = u.grade_rad.shape[0]
+    idx = np.minimum(np.arange(n_steps), n - 1)
+    return jax.tree.map(lambda a: a[idx], u)
+
+
+def cycle_duration_s(run_settings: dict) -> float:
+    """Length [s] of the steering cycle with these settings (scenario.steering_cycle)."""
+    s = run_settings
+    return s["idle_s"] + s["ramp_s"] + s["straight_s"] + 2 * s["steer_ramp_s"] + s["circle_s"] + 2.0 + s["stop_s"] + 1.0
+
+
+@pytree_dataclass
+class Arrays:
+    """The batch (one entry per time-series run, or per steady point) that `evaluate` takes."""
+
+    params: VehicleParams  # [R, ...]
+    inputs: scenario.Inputs  # [R, N, ...] (time series) or [R, ...] (steady)
+    cond_value: jax.Array  # [P, R] value a run's own condition gives a free field
+    cond_active: jax.Array  # [P, R] 1 where it does (the free value is not used there)
+    data: jax.Array  # [C, R, N]
+    mask: jax.Array  # [C, R, N]
+
+
+@dataclasses.dataclass(frozen=True)
+class Static:
+    """What `evaluate` compiles against (hashable)."""
+
+    free: tuple
+    steady: bool
+    targets: tuple
+    offsets: bool
+    gain: bool
+    sigma: float
+    huber: float | None
+    n_entries: int  # real batch entries; the batch may be padded to a multiple of the device count
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    dataset: Dataset
+    base: VehicleParams
+    static: Static
+    arrays: Arrays
+    labels: tuple  # one per real batch entry: run id (steady: "run id / point")
+    t: np.ndarray  # [N] the simulation grid (time series)
+    dt_s: float
+
+    @property
+    def n_phys(self) -> int:
+        return len(self.static.free)
+
+    @property
+    def nuisance_names(self) -> tuple:
+        names = tuple(f"offset[{lab}]" for lab in self.labels) if self.static.offsets else ()
+        return names + (("gain",) if self.static.gain else ())
+
+    @property
+    def names(self) -> tuple:
+        return tuple(f.name for f in self.static.free) + self.nuisance_names
+
+    def x0(self, theta) -> np.ndarray:
+        """Optimiser vectors [..., K] for physical starts theta [..., P]: offsets 0, gain 1."""
+        theta = np.atleast_2d(theta)
+        nuis = np.zeros((theta.shape[0], len(self.nuisance_names)))
+        if self.static.gain:
+            nuis[:, -1] = 1.0
+        return np.concatenate([prm.to_u(self.static.free, theta), nuis], axis=1)
+
+    def n_data(self) -> int:
+        return int(np.sum(np.asarray(self.arrays.mask))) + sum(f.prior_sd is not None for f in self.static.free)
+
+
+def _with_added(params: VehicleParams, masses: list[dict], M: int) -> VehicleParams:
+    rows = masses + [{"mass_kg": 0.0, "x_m": 0.0, "y_m": 0.0, "h_m": 0.0}] * (M - len(masses))
+    f = jnp.result_type(float)
+    col = lambda k: jnp.asarray([m[k] for m in rows], f)
+    body = dataclasses.replace(params.body, added_mass_kg=col("mass_kg"), added_x_m=col("x_m"),
+                               added_y_m=col("y_m"), added_h_m=col("h_m"))
+    return dataclasses.replace(params, body=body)
+
+
+def _vehicle_added(params: VehicleParams) -> list[dict]:
+    b = params.body
+    cols = [np.atleast_1d(np.asarray(a)) for a in (b.added_mass_kg, b.added_x_m, b.added_y_m, b.added_h_m)]
+    return [dict(zip(("mass_kg", "x_m", "y_m", "h_m"), map(float, row))) for row in zip(*cols) if row[0] > 0]
+
+
+def _entries(ds: Dataset, params: VehicleParams):
+    """(label, {field: value}, [added masses], run, point index) per batch entry."""
+    out = []
+    for run in ds.runs:
+        if not run.steady:
+            out.append((run.id, dict(run.fields), _vehicle_added(params) + list(run.added_mass), run, None))
+            continue
+        for k, point in enumerate(run.points):
+            fields = dict(run.fields)
+            fields.update({name: float(col[k]) for name, col in run.conditions.items() if name not in ADDED})
+            added = _vehicle_added(params) + list(run.added_mass)
+            if "added_mass_kg" in run.conditions:
+                block = {v: float(run.conditions[c][k]) if c in run.conditions else 0.0 for c, v in ADDED.items()}
+                added.append(block)
+            out.append((f"{run.id} / {point}", fields, added, run, k))
+    return out
+
+
+def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True, gain: bool = False,
+          huber: float | None = None, dt_s: float | None = None) -> Problem:
+    """The batched problem of a dataset for a vehicle and a free set."""
+    entries = _entries(ds, params)
+    n_real = len(entries)
+    devices = jax.devices()
+    entries += [entries[-1]] * (-n_real % len(devices))  # padding: masked out below
+    steady_kind = ds.runs[0].steady
+    if steady_kind:
+        params = dataclasses.replace(params, driveline=dataclasses.replace(params.driveline, drive="speed"))
+        offsets = False
+    dt = float(dt_s or ds.dt_s or params.sim.dt_s)
+    params = set_field(params, "sim.dt_s", dt)
+    M = max(1, max(len(e[2]) for e in entries))
+    R = len(entries)
+    rows = [_with_added(params, e[2], M) for e in entries]
+    batch = jax.tree.map(lambda *a: jnp.stack(a), *rows)
+    names = sorted({k for e in entries for k in e[1]})
+    for name in names:
+        default = np.asarray(get_field(params, name))
+        batch = set_field(batch, name, np.array([e[1].get(name, default) for e in entries]))
+    P = len(free)
+    cond_value, cond_active = np.zeros((P, R)), np.zeros((P, R))
+    for i, f in enumerate(free):
+        for j, e in enumerate(entries):
+            if f.name in e[1]:
+                cond_value[i, j], cond_active[i, j] = e[1][f.name], 1.0
+    C = len(ds.targets)
+    if steady_kind:
+        t = np.zeros(1)
+        data, mask = np.zeros((C, R, 1)), np.zeros((C, R, 1))
+        for j, (_, _, _, run, k) in enumerate(entries[:n_real]):
+            for c, name in enumerate(ds.targets):
+                if name in run.channels:
+                    data[c, j, 0], mask[c, j, 0] = run.channels[name][k], 1.0
+        inputs = []
+        for _, _, _, run, _ in entries:
+            s = run.settings
+            inputs.append(scenario.constant(s["carrier_speed_rad_s"], grade_rad=math.atan(s["grade_pct"] / 100.0)))
+    else:
+        t, values, masks = grid(ds, dt)
+        data, mask = np.stack(values), np.stack(masks)
+        data = np.concatenate([data, data[:, -1:].repeat(R - n_real, axis=1)], axis=1)
+        mask = np.concatenate([mask, np.zeros_like(mask[:, :1]).repeat(R - n_real, axis=1)], axis=1)
+        inputs = [run_inputs(e[3], params, dt, t.size) for e in entries]
+    mask[:, n_real:] = 0.0
+    inputs = jax.tree.map(lambda *a: jnp.stack(a), *inputs)
+    arrays = _shard(Arrays(batch, inputs, jnp.asarray(cond_value), jnp.asarray(cond_active), jnp.asarray(data),
+                           jnp.asarray(mask)), devices)
+    static = Static(tuple(free), steady_kind, ds.targets, bool(offsets), bool(gain), float(ds.sigma_Nm), huber, n_real)
+    return Problem(ds, params, static, arrays, tuple(e[0] for e in entries[:n_real]), t, dt)
+
+
+def _shard(arrays: Arrays, devices) -> Arrays:
+    """Spread the batch axis over the local devices (CPU cores exposed as devices by the entry point,
+    or GPUs): each device rolls out its share of the runs."""
+    if len(devices) == 1:
+        return arrays
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.array(devices), ("batch",))
+    first, second = NamedSharding(mesh, PartitionSpec("batch")), NamedSharding(mesh, PartitionSpec(None, "batch"))
+    return Arrays(jax.device_put(arrays.params, first), jax.device_put(arrays.inputs, first),
+                  *(jax.device_put(a, second) for a in (arrays.cond_value, arrays.cond_active, arrays.data, arrays.mask)))
+
+
+def _model(static: Static, theta, arrays: Arrays):
+    """Model channels [C, R, N] for physical parameters theta [P]."""
+    p = arrays.params
+    for i, f in enumerate(static.free):
+        p = set_field(p, f.name, jnp.where(arrays.cond_active[i] > 0, arrays.cond_value[i], theta[i]))
+    if static.steady:
+        _, out = jax.vmap(steady.steady_state)(p, arrays.inputs)
+        return jnp.stack([out[c] for c in static.targets])[..., None]
+
+    def one(q, u):
+        _, out = simulate.rollout(q, initial_state(q, jax.tree.map(lambda a: a[0], u)), u)
+        return jnp.stack([out[c] for c in static.targets])
+
+    return jnp.swapaxes(jax.vmap(one)(p, arrays.inputs), 0, 1)
+
+
+def _huber(e, delta):
+    """psi(e) with psi^2/2 = Huber(e), and psi'(e); double where keeps the sqrt branch finite."""
+    big = jnp.abs(e) > delta
+    arg = jnp.where(big, 2.0 * delta * jnp.abs(e) - delta * delta, 1.0)
+    root = jnp.sqrt(arg)
+    return jnp.where(big, jnp.sign(e) * root, e), jnp.where(big, delta / root, 1.0)
+
+
+def _split(static: Static, x, R):
+    P, n = len(static.free), static.n_entries
+    u = x[:P]
+    off = jnp.concatenate([x[P:P + n], jnp.zeros((R - n,), x.dtype)]) if static.offsets else jnp.zeros((R,), x.dtype)
+    g = x[-1] if static.gain else jnp.ones((), x.dtype)
+    return u, off, g
+
+
+def _evaluate(static: Static, x, arrays: Arrays, with_jacobian: bool = True):
+    C, R, N = arrays.data.shape
+    P = len(static.free)
+    u, off, g = _split(static, x, R)
+    model = lambda uu: _model(static, prm.to_theta(static.free, uu), arrays)
+    if with_jacobian:
+        dy, y = jax.jacfwd(lambda uu: (lambda m: (m, m))(model(uu)), has_aux=True)(u)
+    else:
+        y = model(u)
+    front = (jnp.arange(C) == 0).astype(x.dtype)[:, None, None]
+    m = arrays.mask
+    e = m * (g * y + front * off[None, :, None] - arrays.data) / static.sigma
+    psi, dpsi = _huber(e, static.huber) if static.huber else (e, jnp.ones_like(e))
+    theta = prm.to_theta(static.free, u)
+    priors = [(i, f) for i, f in enumerate(static.free) if f.prior_sd is not None]
+    r = jnp.concatenate([psi.reshape(-1)] + [((theta[i] - f.prior_mean) / f.prior_sd)[None] for i, f in priors])
+    if not with_jacobian:
+        return r, y
+    cols = [(m * g / static.sigma)[..., None] * dy]
+    if static.offsets:
+        cols.append((m * front / static.sigma)[..., None] * jnp.eye(R, static.n_entries, dtype=x.dtype)[None, :, None, :])
+    if static.gain:
+        cols.append((m * y / static.sigma)[..., None])
+    J = (dpsi[..., None] * jnp.concatenate(cols, axis=-1)).reshape(C * R * N, -1)
+    if priors:
+        dth = jax.jacfwd(lambda uu: prm.to_theta(static.free, uu))(u).diagonal()
+        rows = jnp.zeros((len(priors), J.shape[1]), J.dtype)
+        for k, (i, f) in enumerate(priors):
+            rows = rows.at[k, i].set(dth[i] / f.prior_sd)
+        J = jnp.concatenate([J, rows], axis=0)
+    return r, J, y
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3))
+def _evaluate_many(static: Static, X, arrays: Arrays, with_jacobian: bool):
+    return jax.vmap(lambda x: _evaluate(static, x, arrays, with_jacobian))(X)
+
+
+def evaluate(problem: Problem, X, with_jacobian: bool = True):
+    """Residuals r [S, n], Jacobians J [S, n, K] and model channels y [S, C, R, N] at optimiser
+    vectors X [S, K] (several starts at once; one compile per problem shape)."""
+    X = jnp.atleast_2d(jnp.asarray(X, float))
+    return jax.device_get(_evaluate_many(problem.static, X, problem.arrays, with_jacobian))

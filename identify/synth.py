@@ -1,0 +1,198 @@
+"""Synthetic campaigns (DESIGN 10): the seed study's test programme simulated with a known truth and
+a documented noise model, written as a dataset folder that `tdyn fit` reads.
+
+The programme (PROGRAMME): straight without block, with the 600 kg block at the rear and at the
+front; FWS and 4WS steering cycles at 8.8, 6.6 and 4.7 m. Every run starts with an idle phase (the
+machine stands with the engine idling: the logged torque is the sensor's offset plus noise), then the
+drive command ramps in. Logs hold time_s, front_axle_torque_Nm (the strain-gauged front propeller
+shaft) and vehicle_speed_mps at the simulation grid (100 Hz by default).
+
+Noise model (NOISE.toml; every field optional, defaults in NOISE_DEFAULTS), per run r and sample k:
+    measured_k = model_k + offset_r + road_k + white_k
+    white_k  ~ N(0, white_Nm^2), independent;
+    offset_r ~ N(0, offset_Nm^2), constant over the run (the strain gauge's zero drift);
+    road_k   = road_Nm * (|v_k| / v_max) * b_k: b is unit-RMS white noise band-limited to
+               road_band_Hz (an ideal band-pass by FFT), scaled by the vehicle speed so the road
+               disturbance vanishes at standstill (the idle phase).
+`--noise none` writes noise-free logs. The seed drives numpy's PCG64 generator; the same inputs
+give the same files.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import tomllib
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from identify import residuals
+from identify.dataset import RUN_NUMBERS, Run
+from tdyn import files, simulate
+from tdyn.params import ParamError, apply_overrides, from_dict, read_toml
+from tdyn.vehicle import initial_state
+
+BLOCK = {"mass_kg": 600.0, "y_m": 0.0, "h_m": 1.2}
+BLOCK_X_M = {"rear": 2.6, "front": 0.2}
+RADII_M = (8.8, 6.6, 4.7)
+PROGRAMME = (
+    [{"id": "straight", "protocol": "straight"},
+     {"id": "block-rear", "protocol": "straight", "added_mass": [{**BLOCK, "x_m": BLOCK_X_M["rear"]}]},
+     {"id": "block-front", "protocol": "straight", "added_mass": [{**BLOCK, "x_m": BLOCK_X_M["front"]}]}]
+    + [{"id": f"{mode}-{R:g}m", "protocol": mode, "radius_m": R} for mode in ("fws", "4ws") for R in RADII_M]
+)
+NOISE_DEFAULTS = {"white_Nm": 20.0, "offset_Nm": 30.0, "road_Nm": 40.0, "road_band_Hz": [0.5, 3.0]}
+RATE_HZ = 100.0
+
+
+class SynthError(ValueError):
+    """A bad truth or noise file (one line)."""
+
+
+def read_noise(path: str | None) -> dict:
+    """The noise model: NOISE_DEFAULTS updated from a NOISE.toml file; "none" gives no noise."""
+    if path == "none":
+        return {"white_Nm": 0.0, "offset_Nm": 0.0, "road_Nm": 0.0, "road_band_Hz": NOISE_DEFAULTS["road_band_Hz"]}
+    noise = dict(NOISE_DEFAULTS)
+    if path is None:
+        return noise
+    try:
+        raw = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise SynthError(f"{path}: no such noise file (or pass --noise none)") from None
+    except tomllib.TOMLDecodeError as err:
+        raise SynthError(f"{path}: malformed TOML: {err}") from None
+    for key, v in raw.items():
+        if key not in NOISE_DEFAULTS:
+            raise SynthError(f"{path}: unknown noise field {key!r}; known: {', '.join(NOISE_DEFAULTS)}")
+        if key == "road_band_Hz":
+            if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v)
+                    and 0 < v[0] < v[1] < RATE_HZ / 2):
+                raise SynthError(f"{path}: road_band_Hz must be [lo, hi] with 0 < lo < hi < {RATE_HZ / 2:g} Hz, got {v!r}")
+            noise[key] = [float(x) for x in v]
+        else:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1e4:
+                raise SynthError(f"{path}: {key} = {v!r} is outside the valid range [0, 10000] N m")
+            noise[key] = float(v)
+    return noise
+
+
+def truth_vehicle(vehicle: Path, truth: Path, overrides=()):
+    """The vehicle file with the truth file's fields laid over it (a partial vehicle TOML)."""
+    raw = read_toml(vehicle)
+    t = read_toml(truth)
+    for section, table in t.items():
+        if not isinstance(table, dict) or section not in raw:
+            raise ParamError(f"{truth}: [{section}] is not a section of the vehicle file {vehicle}")
+        for key, value in table.items():
+            raw[section][key] = value
+    return from_dict(apply_overrides(raw, list(overrides)), f"{truth} over {vehicle}")
+
+
+def _run(table: dict) -> Run:
+    settings = {k: d for k, (d, _, _) in RUN_NUMBERS.items() if d is not None}
+    settings.update({k: v for k, v in table.items() if k in RUN_NUMBERS})
+    settings["radius_convention"] = "reference"
+    return Run(table["id"], Path(f"{table['id']}.csv"), table["protocol"], settings,
+               tuple(table.get("added_mass", ())), {}, None, {})
+
+
+def _band_noise(rng, n, band, rate):
+    x = rng.standard_normal(n)
+    X = np.fft.rfft(x)
+    f = np.fft.rfftfreq(n, 1.0 / rate)
+    X[(f < band[0]) | (f > band[1])] = 0.0
+    b = np.fft.irfft(X, n)
+    rms = np.sqrt(np.mean(b * b))
+    return b / rms if rms > 0 else b
+
+
+def simulate_runs(params, runs: list[Run], dt_s: float, durations: list[float]):
+    """Noise-free front-axle torque and speed of every run, one batched rollout. Returns a list of
+    (t [n], {channel: [n]})."""
+    N = max(int(round(d / dt_s)) + 1 for d in durations)
+    carried = residuals._vehicle_added(params)
+    M = max(1, max(len(carried) + len(r.added_mass) for r in runs))
+    batch = [residuals._with_added(params, carried + list(r.added_mass), M) for r in runs]
+    P = jax.tree.map(lambda *a: np.stack(a), *batch)
+    U = jax.tree.map(lambda *a: np.stack(a), *[residuals.run_inputs(r, params, dt_s, N) for r in runs])
+    S0 = jax.vmap(lambda q, u: initial_state(q, jax.tree.map(lambda a: a[0], u)))(P, U)
+    _, out = simulate.batch_rollout(P, S0, U)
+    out = jax.device_get({k: out[k] for k in ("front_axle_torque_Nm", "rear_axle_torque_Nm", "vehicle_speed_mps")})
+    res = []
+    for i, d in enumerate(durations):
+        n = int(round(d / dt_s)) + 1
+        res.append((np.arange(n) * dt_s, {k: v[i, :n] for k, v in out.items()}))
+    return res
+
+
+STEERING_ONLY = ("radius_m", "straight_s", "steer_ramp_s", "circle_s", "stop_s")
+
+
+def _dataset_toml(name, vehicle_rel, provenance, sigma, dt, noise, tables, runs) -> str:
+    lines = [f'name = "{name}"', f'vehicle = "{vehicle_rel}"', "synthetic = true", f"sigma_Nm = {sigma!r}",
+             f"dt_s = {dt!r}", 'truth = "truth.toml"', f'provenance = """\n{provenance.strip()}\n"""', "",
+             "[noise]"]
+    for k, v in noise.items():
+        lines.append(f"{k} = {v!r}")
+    for t, run in zip(tables, runs):
+        lines += ["", "[[run]]", f'id = "{t["id"]}"', f'file = "{t["id"]}.csv"', f'protocol = "{t["protocol"]}"']
+        keys = [k for k in RUN_NUMBERS if k in run.settings and (run.protocol != "straight" or k not in STEERING_ONLY)]
+        lines += [f"{k} = {run.settings[k]!r}" for k in keys]
+        if run.protocol != "straight":
+            lines.append(f'radius_convention = "{run.settings["radius_convention"]}"')
+        for a in t.get("added_mass", ()):
+            lines += ["[[run.added_mass]]"] + [f"{k} = {v!r}" for k, v in a.items()]
+    return "\n".join(lines) + "\n"
+
+
+def synthesize(vehicle: Path, truth: Path, noise: dict, seed: int, out: Path, programme=PROGRAMME,
+               rate_hz: float = RATE_HZ, overrides=(), name: str | None = None, command: str = "",
+               noise_file: Path | None = None) -> Path:
+    """Write a synthetic dataset folder at `out` (atomically: built beside it, then renamed). The
+    truth file (and the noise file, when given) are copied into it as truth.toml and noise.toml."""
+    dt = 1.0 / rate_hz
+    params = truth_vehicle(vehicle, truth, [*overrides, ("sim.dt_s", dt)])
+    tables = [dict(t) for t in programme]
+    runs = [_run(t) for t in tables]
+    # Every log is as long as the steering cycle: runs are batched at one length anyway.
+    cycle = max(residuals.cycle_duration_s(r.settings) for r in runs)
+    logs = simulate_runs(params, runs, dt, [cycle] * len(runs))
+    rng = np.random.Generator(np.random.PCG64(seed))
+    v_max = max(float(np.max(np.abs(c["vehicle_speed_mps"]))) for _, c in logs) or 1.0
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    try:
+        for t, (time_s, ch) in zip(tables, logs):
+            n = time_s.size
+            road = _band_noise(rng, n, noise["road_band_Hz"], rate_hz) * np.abs(ch["vehicle_speed_mps"]) / v_max
+            torque = (ch["front_axle_torque_Nm"] + rng.normal(0.0, 1.0) * noise["offset_Nm"]
+                      + noise["road_Nm"] * road + noise["white_Nm"] * rng.standard_normal(n))
+            files.write_timeseries_csv(tmp / f"{t['id']}.csv", time_s,
+                                       {"front_axle_torque_Nm": torque, "vehicle_speed_mps": ch["vehicle_speed_mps"]})
+        shutil.copyfile(truth, tmp / "truth.toml")
+        if noise_file is not None:
+            shutil.copyfile(noise_file, tmp / "noise.toml")
+        sigma = noise["white_Nm"] if noise["white_Nm"] > 0 else 10.0
+        noisy = any(noise[k] > 0 for k in ("white_Nm", "offset_Nm", "road_Nm"))
+        provenance = (f"SYNTHETIC: simulated by tdyn synth{' (' + command + ')' if command else ''} from the vehicle "
+                      f"{Path(vehicle).name} with the true values of truth.toml, seed {seed}, "
+                      + ("noise model in [noise] (identify/synth.py documents it)." if noisy else "no noise."))
+        vehicle_rel = os.path.relpath(Path(vehicle).resolve(), out.resolve())
+        files.atomic_write_text(tmp / "dataset.toml", _dataset_toml(
+            name or out.name, vehicle_rel, provenance, sigma, dt, noise, tables, runs))
+        if out.exists():
+            old = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old."))
+            os.replace(out, old / out.name)
+            os.replace(tmp, out)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out

@@ -1,0 +1,172 @@
+"""Uncertainty and identifiability at a least-squares optimum (DESIGN 6).
+
+Covariance in the unconstrained space u (physical parameters and nuisance parameters together):
+    iid residuals:   C_u = s^2 (J^T J)^+,  s^2 = 2 F / (n - k)   (n data, k parameters);
+    time series:     C_u = (J^T J)^+ S (J^T J)^+ with the Newey-West (Bartlett) long-run score
+                     covariance S = sum_runs sum_|l|<=B (1 - |l|/(B+1)) sum_t g_t g_{t+l}^T, g_t = J_t r_t,
+                     which stays honest when the residuals are correlated in time (road disturbance);
+                     the bandwidth B is where the residuals' autocorrelation first drops below 0.05.
+The delta method maps to physical values: se(theta_i) = |dtheta_i/du_i| se(u_i); the 95% interval
+is the image of u_i +- 1.96 se(u_i) (the same to first order, and inside the bounds).
+
+Identifiability: the physical columns of J, with the nuisance columns projected out, are scaled to
+relative changes (column i times |theta_i|, or times its bound width when theta_i is near zero) and
+decomposed by SVD. A right singular vector v with singular value s_v is a combination of relative
+parameter changes whose effect on the residuals is s_v per unit; its standard deviation is
+s / s_v (s the residual scale, in units of sigma). A direction is "not determined" when
+s_v / s_max < 1e-6 (the data cannot see it at all; structural or numerical rank loss) and "poorly
+determined" when its standard deviation exceeds 10% of the parameters (s / s_v > 0.1); parameters
+with a component above 0.3 in such a direction are named with it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from identify import parameters as prm
+
+Z95 = 1.959963984540054
+RANK_TOL = 1e-6
+POOR_REL_SD = 0.1
+NAME_COMPONENT = 0.3
+ACF_CUT = 0.05
+
+
+def bandwidth(r_runs: list[np.ndarray], max_lag: int = 500) -> int:
+    """Newey-West bandwidth: the first lag at which the pooled autocorrelation of the residual
+    series falls below ACF_CUT (0 for white residuals)."""
+    num = np.zeros(max_lag + 1)
+    den = sum(float(np.sum(r * r)) for r in r_runs)
+    if den == 0.0:
+        return 0
+    for r in r_runs:
+        n = r.size
+        for lag in range(min(max_lag, n - 1) + 1):
+            num[lag] += float(np.dot(r[: n - lag], r[lag:]))
+    acf = num / den
+    below = np.nonzero(acf[1:] < ACF_CUT)[0]
+    return int(below[0]) if below.size else max_lag
+
+
+def score_covariance(J_runs: list[np.ndarray], r_runs: list[np.ndarray], B: int) -> np.ndarray:
+    """S = sum over runs of the Bartlett-weighted autocovariances of the scores g_t = J_t r_t."""
+    k = J_runs[0].shape[1]
+    S = np.zeros((k, k))
+    for J, r in zip(J_runs, r_runs):
+        g = J * r[:, None]
+        S += g.T @ g
+        for lag in range(1, B + 1):
+            w = 1.0 - lag / (B + 1.0)
+            G = g[:-lag].T @ g[lag:]
+            S += w * (G + G.T)
+    return S
+
+
+def analyse(problem, x: np.ndarray, r: np.ndarray, J: np.ndarray) -> dict:
+    """Standard errors, intervals, correlations and identifiability at the optimum x [K]."""
+    free = problem.static.free
+    P, K = len(free), x.size
+    C, R, N = np.asarray(problem.arrays.data).shape
+    mask = np.asarray(problem.arrays.mask).reshape(-1) > 0
+    n = int(mask.sum()) + (r.size - C * R * N)
+    dof = n - K
+    cost = 0.5 * float(r @ r)
+    A = J.T @ J
+    A_inv = np.linalg.pinv(A, rcond=1e-12, hermitian=True)
+    s2 = 2.0 * cost / dof if dof > 0 else math.nan
+    method, B = "iid", 0
+    if not problem.static.steady and dof > 0:
+        rr = r[: C * R * N].reshape(C, R, N)
+        JJ = J[: C * R * N].reshape(C, R, N, K)
+        keep = np.asarray(problem.arrays.mask) > 0
+        r_runs = [rr[c, j][keep[c, j]] for c in range(C) for j in range(R) if keep[c, j].any()]
+        J_runs = [JJ[c, j][keep[c, j]] for c in range(C) for j in range(R) if keep[c, j].any()]
+        B = bandwidth(r_runs)
+        S = score_covariance(J_runs, r_runs, B)
+        if r.size > C * R * N:  # prior rows are independent of the data
+            Jp, rp = J[C * R * N:], r[C * R * N:]
+            S += (Jp * rp[:, None]).T @ (Jp * rp[:, None])
+        cov_u = A_inv @ S @ A_inv * (n / dof)
+        method = f"newey-west (bandwidth {B} samples)"
+    else:
+        cov_u = s2 * A_inv
+    se_u = np.sqrt(np.maximum(np.diag(cov_u), 0.0))
+    u = x[:P]
+    theta = np.asarray(prm.to_theta(free, u))
+    d = prm.dtheta_du(free, u)
+    se = d * se_u[:P]
+    lo_u, hi_u = u - Z95 * se_u[:P], u + Z95 * se_u[:P]
+    ci = np.stack([np.asarray(prm.to_theta(free, lo_u)), np.asarray(prm.to_theta(free, hi_u))], axis=1)
+    cov_theta = cov_u[:P, :P] * np.outer(d, d)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov_theta / np.outer(se, se)
+    ident = identifiability(problem, theta, J, r, dof)
+    finite = bool(dof > 0 and np.all(np.isfinite(se)))
+    out = {
+        "n_data": n, "n_parameters": K, "dof": dof, "cost": cost,
+        "residual_scale": math.sqrt(s2) if dof > 0 else None,
+        "covariance_method": method,
+        "theta": theta, "stderr": se if finite else np.full(P, math.nan), "ci95": ci if finite else np.full((P, 2), math.nan),
+        "correlation": corr, "nuisance": x[P:], "nuisance_stderr": se_u[P:],
+        "identifiability": ident,
+    }
+    return out
+
+
+def _scales(problem, theta):
+    lo, hi = prm.bounds(problem.static.free)
+    width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    return np.where(np.abs(theta) > 0.05 * width, np.abs(theta), width)
+
+
+def identifiability(problem, theta: np.ndarray, J: np.ndarray, r: np.ndarray, dof: int) -> dict:
+    free = problem.static.free
+    P = len(free)
+    u = np.asarray(prm.to_u(free, np.asarray(theta)))
+    d = prm.dtheta_du(free, u)
+    Jp = J[:, :P] / d  # d r / d theta
+    scale = _scales(problem, theta)
+    Js = Jp * scale
+    Jn = J[:, P:]
+    if Jn.shape[1]:
+        Q, _ = np.linalg.qr(Jn)
+        Js = Js - Q @ (Q.T @ Js)
+    _, sv, Vt = np.linalg.svd(Js, full_matrices=False)
+    s_res = math.sqrt(float(r @ r) / dof) if dof > 0 else math.nan
+    names = [f.name for f in free]
+    directions, flagged = [], set()
+    for i in range(P):
+        v = Vt[i] * np.sign(Vt[i][np.argmax(np.abs(Vt[i]))])
+        ratio = sv[i] / sv[0] if sv[0] > 0 else 0.0
+        rel_sd = s_res / sv[i] if sv[i] > 0 and math.isfinite(s_res) else math.inf
+        status = "not determined" if ratio < RANK_TOL else ("poorly determined" if rel_sd > POOR_REL_SD else "determined")
+        big = [j for j in np.argsort(-np.abs(v)) if abs(v[j]) > NAME_COMPONENT]
+        text = " ".join(f"{'+' if v[j] >= 0 else '-'} {abs(v[j]):.2f} d{_unit_word(names[j], theta[j], scale[j])}"
+                        for j in big).lstrip("+ ")
+        if status != "determined":
+            flagged.update(names[j] for j in big)
+        directions.append({"singular_value": float(sv[i]), "relative": float(ratio),
+                           "sd": None if not math.isfinite(rel_sd) else float(rel_sd), "status": status,
+                           "combination": {names[j]: float(v[j]) for j in range(P)}, "text": text})
+    notes = lumped_notes(problem, theta)
+    return {"directions": directions, "poorly_determined": sorted(flagged), "notes": notes,
+            "scales": {n: float(s) for n, s in zip(names, scale)}}
+
+
+def _unit_word(name, value, scale):
+    return f"log {name}" if abs(abs(value) - scale) < 1e-12 * max(scale, 1e-300) else f"({name} / {scale:.3g})"
+
+
+def lumped_notes(problem, theta) -> list[str]:
+    """Known structural lumps (DESIGN 6): on Bekker soil k_c and k_phi act only through
+    k_c / b + k_phi (b the smaller side of the contact patch), so a fit of either determines the sum."""
+    names = [f.name for f in problem.static.free]
+    base = problem.base
+    notes = []
+    if base.ground.type == "bekker" and ({"ground.k_c_N_per_m_n1", "ground.k_phi_N_per_m_n2"} & set(names)):
+        notes.append("ground.k_c_N_per_m_n1 and ground.k_phi_N_per_m_n2 enter only through the pressure-sinkage "
+                     "modulus k_c/b + k_phi (b the contact patch's smaller side): the logs determine that sum "
+                     "(see lumped), not the two apart; a k_c fixed away from the truth moves k_phi by the difference / b")
+    return notes
