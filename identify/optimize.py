@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
+import jax
 import numpy as np
 
 from identify.residuals import Problem, _evaluate, evaluate
@@ -42,7 +43,7 @@ LAMBDA_MAX = 1e16
 @dataclasses.dataclass
 class Options:
     optimizer: str = "lm"
-    max_iterations: int = 40
+    max_iterations: int = 100
     xtol: float = 1e-8
     ftol: float = 1e-8
     gtol: float = 1e-10
@@ -82,12 +83,18 @@ class ResumeError(ValueError):
 
 
 def fingerprint(problem: Problem, options: Options, X0: np.ndarray) -> str:
-    """A hash of everything that determines the fit: data, vehicle, free set, options, starts."""
+    """A hash of everything that determines the fit's path: data, vehicle, free set, options (but the
+    iteration budget, which a resumed fit may raise), starts."""
     h = hashlib.sha256()
     for run in problem.dataset.runs:
         h.update(run.file.read_bytes())
     h.update((problem.dataset.root / "dataset.toml").read_bytes())
-    h.update(repr((problem.static, problem.dt_s, dataclasses.asdict(options))).encode())
+    opts = {k: v for k, v in dataclasses.asdict(options).items() if k != "max_iterations"}
+    h.update(repr((problem.static, problem.dt_s, opts)).encode())
+    leaves, treedef = jax.tree.flatten(problem.base)
+    h.update(str(treedef).encode())
+    for leaf in leaves:
+        h.update(np.asarray(leaf).tobytes())
     h.update(np.asarray(X0, float).tobytes())
     h.update(np.asarray(problem.arrays.data).tobytes())
     return h.hexdigest()[:16]

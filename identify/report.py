@@ -35,28 +35,52 @@ def truth_values(ds, names) -> dict:
     return out
 
 
-def lumped(problem, theta, cov_theta) -> dict:
-    """k_c/b + k_phi with its standard error where a Bekker modulus is free (uncertainty.lumped_notes)."""
+def lumped(problem, theta, cov_theta, truth: dict) -> dict:
+    """The combinations that the known structural lumps leave determined (uncertainty.LUMPS), with a
+    delta-method standard error and, where the truth is known, its value:
+        tan(phi) + c / (p_i + p_c)        (c and phi both free);
+        k_c / b + k_phi                   (a Bekker modulus free; b the static patch's smaller side)."""
     import jax
 
+    from identify.uncertainty import lumped_pairs
     from tdyn import loads, tire
-    from tdyn.params import set_field
+    from tdyn.params import get_field, set_field
 
     names = [f.name for f in problem.static.free]
-    kc, kp = "ground.k_c_N_per_m_n1", "ground.k_phi_N_per_m_n2"
-    if problem.base.ground.type != "bekker" or not ({kc, kp} & set(names)):
+    pairs = lumped_pairs(problem)
+    if not pairs:
         return {}
     p = problem.base
     for n, v in zip(names, theta):
         p = set_field(p, n, v)
+    pressure = float(p.tire.p_i_Pa + p.tire.p_c_Pa)
     mp = loads.mass_properties(p.body)
     c = tire.contact(p.tire, loads.wheel_loads(p.body, mp, 0.0, 0.0, 0.0))
     b = float(np.mean(np.minimum(np.asarray(c.X), np.asarray(c.Y))))
-    grad = np.array([1.0 / b if n == kc else 1.0 if n == kp else 0.0 for n in names])
-    value = float(jax.device_get(p.ground.k_c_N_per_m_n1)) / b + float(jax.device_get(p.ground.k_phi_N_per_m_n2))
-    var = float(grad @ cov_theta @ grad)
-    return {"k_c/b + k_phi": {"estimate": value, "stderr": _f(math.sqrt(var)) if var >= 0 else None,
-                              "b_m": b, "unit": "N/m^(n+2)"}}
+    combos = {
+        ("ground.c_Pa", "ground.phi_deg"): ("tan(phi) + c/(p_i + p_c)", "-",
+                                            lambda g: math.tan(math.radians(g["ground.phi_deg"])) + g["ground.c_Pa"] / pressure),
+        ("ground.k_c_N_per_m_n1", "ground.k_phi_N_per_m_n2"): (
+            "k_c/b + k_phi", "N/m^(n+2)", lambda g: g["ground.k_c_N_per_m_n1"] / b + g["ground.k_phi_N_per_m_n2"]),
+    }
+    out = {}
+    for pair in pairs:
+        label, unit, fn = combos[pair]
+        values = {n: float(jax.device_get(get_field(p, n))) for n in pair}
+        est = fn(values)
+        grad = np.zeros(len(names))
+        for i, n in enumerate(names):
+            if n in pair:
+                h = 1e-6 * max(abs(values[n]), 1.0)
+                grad[i] = (fn({**values, n: values[n] + h}) - fn({**values, n: values[n] - h})) / (2 * h)
+        var = float(grad @ cov_theta @ grad)
+        entry = {"estimate": est, "stderr": _f(math.sqrt(var)) if var > 0 else None, "unit": unit,
+                 "fields": list(pair), "b_m": b, "pressure_Pa": pressure}
+        if all(n in truth or n not in names for n in pair):
+            t = fn({n: truth.get(n, values[n]) for n in pair})
+            entry["truth"], entry["error_rel"] = t, (est - t) / t
+        out[label] = entry
+    return out
 
 
 def fit_json(problem, state, best, analysis, options, starts, same, wall_s, fitted_vehicle) -> dict:
@@ -93,7 +117,7 @@ def fit_json(problem, state, best, analysis, options, starts, same, wall_s, fitt
         "sigma_Nm": problem.static.sigma, "covariance_method": analysis["covariance_method"],
         "correlation": {"names": names, "matrix": [[_f(v) for v in row] for row in analysis["correlation"]]},
         "identifiability": analysis["identifiability"],
-        "lumped": lumped(problem, analysis["theta"], np.nan_to_num(cov)),
+        "lumped": lumped(problem, analysis["theta"], np.nan_to_num(cov), truth),
         "dt_s": problem.dt_s, "wall_s": wall_s,
     }
 
@@ -149,7 +173,9 @@ def summary_table(fit: dict) -> str:
     for note in ident["notes"]:
         lines.append(f"note: {note}")
     for k, v in fit.get("lumped", {}).items():
-        lines.append(f"lumped: {k} = {v['estimate']:.6g} {v['unit']} (std error {v['stderr']:.3g}, b = {v['b_m']:.3f} m)")
+        se = "-" if v["stderr"] is None else f"{v['stderr']:.3g}"
+        truth = f", truth {v['truth']:.6g} ({100 * v['error_rel']:+.3f}%)" if "truth" in v else ""
+        lines.append(f"lumped: {k} = {v['estimate']:.6g} {v['unit']} (std error {se}{truth})")
     return "\n".join(lines)
 
 

@@ -248,7 +248,6 @@ def _split(static: Static, x, R):
 
 def _evaluate(static: Static, x, arrays: Arrays, with_jacobian: bool = True):
     C, R, N = arrays.data.shape
-    P = len(static.free)
     u, off, g = _split(static, x, R)
     model = lambda uu: _model(static, prm.to_theta(static.free, uu), arrays)
     if with_jacobian:

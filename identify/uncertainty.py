@@ -13,7 +13,9 @@ Identifiability: the physical columns of J, with the nuisance columns projected 
 relative changes (column i times |theta_i|, or times its bound width when theta_i is near zero) and
 decomposed by SVD. A right singular vector v with singular value s_v is a combination of relative
 parameter changes whose effect on the residuals is s_v per unit; its standard deviation is
-s / s_v (s the residual scale, in units of sigma). A direction is "not determined" when
+s / s_v with s = max(residual scale, 1) in units of the dataset's sigma_Nm, so noise-free synthetic
+data are judged at the stated sensor noise (identifiability is a property of the test programme,
+not of one noise draw). A direction is "not determined" when
 s_v / s_max < 1e-6 (the data cannot see it at all; structural or numerical rank loss) and "poorly
 determined" when its standard deviation exceeds 10% of the parameters (s / s_v > 0.1); parameters
 with a component above 0.3 in such a direction are named with it.
@@ -96,19 +98,20 @@ def analyse(problem, x: np.ndarray, r: np.ndarray, J: np.ndarray) -> dict:
     u = x[:P]
     theta = np.asarray(prm.to_theta(free, u))
     d = prm.dtheta_du(free, u)
-    se = d * se_u[:P]
+    se = np.where(d > 0, d * se_u[:P], math.nan)
     lo_u, hi_u = u - Z95 * se_u[:P], u + Z95 * se_u[:P]
     ci = np.stack([np.asarray(prm.to_theta(free, lo_u)), np.asarray(prm.to_theta(free, hi_u))], axis=1)
     cov_theta = cov_u[:P, :P] * np.outer(d, d)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov_theta / np.outer(se, se)
-    ident = identifiability(problem, theta, J, r, dof)
-    finite = bool(dof > 0 and np.all(np.isfinite(se)))
+    ident = identifiability(problem, u, J, r, dof)
+    finite = dof > 0
     out = {
         "n_data": n, "n_parameters": K, "dof": dof, "cost": cost,
         "residual_scale": math.sqrt(s2) if dof > 0 else None,
         "covariance_method": method,
-        "theta": theta, "stderr": se if finite else np.full(P, math.nan), "ci95": ci if finite else np.full((P, 2), math.nan),
+        "theta": theta, "stderr": se if finite else np.full(P, math.nan),
+        "ci95": np.where(np.isfinite(se)[:, None], ci, math.nan) if finite else np.full((P, 2), math.nan),
         "correlation": corr, "nuisance": x[P:], "nuisance_stderr": se_u[P:],
         "identifiability": ident,
     }
@@ -121,20 +124,22 @@ def _scales(problem, theta):
     return np.where(np.abs(theta) > 0.05 * width, np.abs(theta), width)
 
 
-def identifiability(problem, theta: np.ndarray, J: np.ndarray, r: np.ndarray, dof: int) -> dict:
+def identifiability(problem, u: np.ndarray, J: np.ndarray, r: np.ndarray, dof: int) -> dict:
+    """The SVD report of the module docstring at the unconstrained physical parameters u [P]."""
     free = problem.static.free
     P = len(free)
-    u = np.asarray(prm.to_u(free, np.asarray(theta)))
+    theta = np.asarray(prm.to_theta(free, u))
     d = prm.dtheta_du(free, u)
-    Jp = J[:, :P] / d  # d r / d theta
+    # d r / d theta, scaled; a parameter pinned at a bound (d = 0) has no column: the data cannot move it.
+    Js = J[:, :P] * np.where(d > 0, _scales(problem, theta) / np.where(d > 0, d, 1.0), 0.0)
     scale = _scales(problem, theta)
-    Js = Jp * scale
     Jn = J[:, P:]
     if Jn.shape[1]:
         Q, _ = np.linalg.qr(Jn)
         Js = Js - Q @ (Q.T @ Js)
     _, sv, Vt = np.linalg.svd(Js, full_matrices=False)
-    s_res = math.sqrt(float(r @ r) / dof) if dof > 0 else math.nan
+    s_res = math.sqrt(float(r @ r) / dof) if dof > 0 else 1.0
+    s_res = max(s_res, 1.0)
     names = [f.name for f in free]
     directions, flagged = [], set()
     for i in range(P):
@@ -151,22 +156,47 @@ def identifiability(problem, theta: np.ndarray, J: np.ndarray, r: np.ndarray, do
                            "sd": None if not math.isfinite(rel_sd) else float(rel_sd), "status": status,
                            "combination": {names[j]: float(v[j]) for j in range(P)}, "text": text})
     notes = lumped_notes(problem, theta)
+    for pair in lumped_pairs(problem):
+        if all(n in names for n in pair) and any(d["status"] != "determined" for d in directions):
+            flagged.update(pair)
+    notes += [f"{names[i]} = {theta[i]:.6g} sits at a bound of [{free[i].lo:g}, {free[i].hi:g}]: widen the bounds "
+              "or fix it" for i in range(P) if not d[i] > 0 or _at_bound(free[i], theta[i])]
     return {"directions": directions, "poorly_determined": sorted(flagged), "notes": notes,
             "scales": {n: float(s) for n, s in zip(names, scale)}}
+
+
+def _at_bound(f, value, rel: float = 1e-6) -> bool:
+    width = f.hi - f.lo if math.isfinite(f.hi - f.lo) else max(abs(value), 1.0)
+    return (math.isfinite(f.lo) and value - f.lo < rel * width) or (math.isfinite(f.hi) and f.hi - value < rel * width)
 
 
 def _unit_word(name, value, scale):
     return f"log {name}" if abs(abs(value) - scale) < 1e-12 * max(scale, 1e-300) else f"({name} / {scale:.3g})"
 
 
+LUMPS = {
+    ("ground.c_Pa", "ground.phi_deg"):
+        "ground.c_Pa and ground.phi_deg enter the shear strength F_max = c X Y + W tan(phi) with a patch area "
+        "X Y = W / (p_i + p_c) (while the patch is narrower than the tire), so the logs determine "
+        "tan(phi) + c / (p_i + p_c) (see lumped), not the two apart",
+    ("ground.k_c_N_per_m_n1", "ground.k_phi_N_per_m_n2"):
+        "ground.k_c_N_per_m_n1 and ground.k_phi_N_per_m_n2 enter only through the pressure-sinkage modulus "
+        "k_c/b + k_phi (b the contact patch's smaller side): the logs determine that sum (see lumped), not the "
+        "two apart; a k_c fixed away from the truth moves k_phi by the difference / b",
+}
+
+
+def lumped_pairs(problem) -> list[tuple[str, str]]:
+    """The known structural lumps (DESIGN 6) that apply to this fit: both fields free (c, phi), or
+    either free on Bekker soil (k_c, k_phi)."""
+    names = {f.name for f in problem.static.free}
+    out = []
+    if {"ground.c_Pa", "ground.phi_deg"} <= names:
+        out.append(("ground.c_Pa", "ground.phi_deg"))
+    if problem.base.ground.type == "bekker" and {"ground.k_c_N_per_m_n1", "ground.k_phi_N_per_m_n2"} & names:
+        out.append(("ground.k_c_N_per_m_n1", "ground.k_phi_N_per_m_n2"))
+    return out
+
+
 def lumped_notes(problem, theta) -> list[str]:
-    """Known structural lumps (DESIGN 6): on Bekker soil k_c and k_phi act only through
-    k_c / b + k_phi (b the smaller side of the contact patch), so a fit of either determines the sum."""
-    names = [f.name for f in problem.static.free]
-    base = problem.base
-    notes = []
-    if base.ground.type == "bekker" and ({"ground.k_c_N_per_m_n1", "ground.k_phi_N_per_m_n2"} & set(names)):
-        notes.append("ground.k_c_N_per_m_n1 and ground.k_phi_N_per_m_n2 enter only through the pressure-sinkage "
-                     "modulus k_c/b + k_phi (b the contact patch's smaller side): the logs determine that sum "
-                     "(see lumped), not the two apart; a k_c fixed away from the truth moves k_phi by the difference / b")
-    return notes
+    return [LUMPS[pair] for pair in lumped_pairs(problem)]

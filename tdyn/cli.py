@@ -409,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--multistart", type=int, default=1, metavar="N",
                    help="N starts: the vehicle file's values, then a Halton sample of the bounds (default 1)")
     f.add_argument("--optimizer", choices=["lm", "adam", "lbfgs"], default="lm", help="default lm (Levenberg-Marquardt)")
-    f.add_argument("--max-iterations", type=int, default=40, metavar="N", help="iteration budget (default 40)")
+    f.add_argument("--max-iterations", type=int, default=100, metavar="N", help="iteration budget (default 100)")
     f.add_argument("--no-offsets", action="store_true", help="no per-run sensor offsets on the front-axle torque")
     f.add_argument("--gain", action="store_true", help="fit a common gain of the front-axle torque sensor")
     f.add_argument("--huber", type=_positive("--huber"), metavar="DELTA",

@@ -1,0 +1,179 @@
+"""Identification end to end on steady datasets (cheap: one steady solve per point): recovery of a
+known truth, identifiability of a lumped pair, checkpoint and resume, the seed study's numbers."""
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, write_toml
+from identify import dataset, optimize, parameters as prm, residuals, uncertainty
+from identify.job import FitConfig, prepare
+from tdyn import cli
+from tdyn.params import CLASS_RANGES, load_vehicle, read_toml
+
+# Operating points: the CoG along the wheelbase (LoR 3:7 .. 7:3) and a 600 kg block front and rear.
+LOR_X_M = (0.84, 1.4, 1.96)
+BLOCK_X_M = (0.2, 2.6)
+
+
+def steady_dataset(folder, vehicle, truth: dict, targets=("front_axle_torque_Nm", "rear_axle_torque_Nm")):
+    """A steady dataset whose targets are the model's values at `truth` (dotted field -> value)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    runs = {"lor": ("body.cog_x_m", [[x] for x in LOR_X_M]),
+            "block": ("added_mass_kg,added_x_m,added_h_m", [[600.0, x, 1.2] for x in BLOCK_X_M])}
+    for rid, (cols, rows) in runs.items():
+        with open(folder / f"{rid}.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["point", *cols.split(","), *targets])
+            w.writerows([[f"p{i}", *row, *[0.0] * len(targets)] for i, row in enumerate(rows)])
+    (folder / "dataset.toml").write_text(
+        f'name = "steady"\nvehicle = "{vehicle}"\nsynthetic = true\nsigma_Nm = 10.0\n'
+        + "".join(f'\n[[run]]\nid = "{rid}"\nfile = "{rid}.csv"\nprotocol = "steady"\n' for rid in runs))
+    ds = dataset.load(folder)
+    params = load_vehicle(ds.vehicle)
+    free = prm.parse_free(list(truth))
+    problem = residuals.build(ds, params, free)
+    _, y = residuals.evaluate(problem, problem.x0(np.array(list(truth.values()))), with_jacobian=False)
+    k = 0
+    for rid, (cols, rows) in runs.items():
+        with open(folder / f"{rid}.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["point", *cols.split(","), *targets])
+            for i, row in enumerate(rows):
+                w.writerow([f"p{i}", *row, *(repr(float(y[0, c, k + i, 0])) for c in range(len(targets)))])
+        k += len(rows)
+    return folder
+
+
+TRUTH = {"ground.K_m": 0.021, "tire.eta_r": 0.27, "ground.f_r": 0.023}
+
+
+@pytest.fixture(scope="module")
+def steady_problem(tmp_path_factory):
+    folder = steady_dataset(tmp_path_factory.mktemp("steady"), ROOT / "data/ewh35/vehicle.toml", TRUTH)
+    return prepare(folder, FitConfig(free=tuple(TRUTH)))
+
+
+def test_noise_free_steady_fit_recovers_the_truth(steady_problem):
+    problem, X0 = steady_problem
+    state, r, J, _ = optimize.run(problem, X0, optimize.Options())
+    theta = np.asarray(prm.to_theta(problem.static.free, state.x[0, :problem.n_phys]))
+    np.testing.assert_allclose(theta, list(TRUTH.values()), rtol=1e-6)
+    assert state.reason[0] in ("step", "cost", "gradient")
+    a = uncertainty.analyse(problem, state.x[0], r[0], J[0])
+    assert a["covariance_method"] == "iid" and a["dof"] == 10 - 3
+    # Straight steady points see K and eta_r mostly through one combination (both set how much slip
+    # a torque costs): at 10 N m noise that combination is poorly determined, f_r is not.
+    ident = a["identifiability"]
+    assert [d["status"] for d in ident["directions"]] == ["determined", "determined", "poorly determined"]
+    assert ident["poorly_determined"] == ["ground.K_m", "tire.eta_r"]
+
+
+def test_resumed_fit_ends_where_the_uninterrupted_fit_ends(steady_problem, tmp_path):
+    problem, X0 = steady_problem
+    whole, *_ = optimize.run(problem, X0, optimize.Options(), tmp_path / "a.json")
+    optimize.run(problem, X0, optimize.Options(max_iterations=2), tmp_path / "b.json")
+    assert json.loads((tmp_path / "b.json").read_text())["iteration"] == 2
+    resumed, *_ = optimize.run(problem, X0, optimize.Options(), tmp_path / "b.json", resume=True)
+    assert resumed.iteration == whole.iteration
+    np.testing.assert_array_equal(resumed.x, whole.x)
+    assert resumed.reason == whole.reason
+
+
+def test_resume_refuses_a_checkpoint_of_another_fit(steady_problem, tmp_path):
+    problem, X0 = steady_problem
+    optimize.run(problem, X0, optimize.Options(max_iterations=1), tmp_path / "c.json")
+    with pytest.raises(optimize.ResumeError, match="different fit"):
+        optimize.run(problem, X0 * 1.01, optimize.Options(), tmp_path / "c.json", resume=True)
+    with pytest.raises(optimize.ResumeError, match="no checkpoint"):
+        optimize.run(problem, X0, optimize.Options(), tmp_path / "none.json", resume=True)
+
+
+def test_multistart_from_spread_starts_reaches_one_optimum(steady_problem):
+    problem, _ = steady_problem
+    params = problem.base
+    X0 = problem.x0(prm.multistart(problem.static.free, params, 8))
+    state, *_ = optimize.run(problem, X0, optimize.Options())
+    theta = np.asarray(prm.to_theta(problem.static.free, state.x[:, :problem.n_phys]))
+    assert np.sum(optimize.same_optimum(state, theta)) >= 7
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "lbfgs"])
+def test_optax_optimizers_reduce_the_cost(steady_problem, optimizer):
+    problem, X0 = steady_problem
+    state, *_ = optimize.run(problem, X0, optimize.Options(optimizer=optimizer, max_iterations=15))
+    assert state.cost[0] < 0.5 * state.history[0][0]
+    assert state.reason[0] in ("max_iterations", "cost", "gradient")
+
+
+def test_lumped_bekker_moduli_are_named(tmp_path):
+    vehicle = write_toml(tmp_path / "sand.toml", read_toml(ROOT / "data/ewh35/vehicle-sand.toml"))
+    truth = {"ground.k_c_N_per_m_n1": 102e3, "ground.k_phi_N_per_m_n2": 5301e3, "ground.n": 0.79}
+    folder = steady_dataset(tmp_path / "ds", vehicle, truth)
+    problem, X0 = prepare(folder, FitConfig(free=tuple(truth)))
+    state, r, J, _ = optimize.run(problem, X0, optimize.Options())
+    ident = uncertainty.analyse(problem, state.x[0], r[0], J[0])["identifiability"]
+    weak = [d for d in ident["directions"] if d["status"] != "determined"]
+    assert weak, "k_c and k_phi act through k_c/b + k_phi: a direction must be poorly determined"
+    assert {"ground.k_c_N_per_m_n1", "ground.k_phi_N_per_m_n2"} <= set(ident["poorly_determined"])
+    assert any("k_c/b + k_phi" in n for n in ident["notes"])
+
+
+def test_hac_bandwidth_and_score_covariance():
+    rng = np.random.default_rng(1)
+    white = rng.standard_normal(4000)
+    assert uncertainty.bandwidth([white]) <= 2
+    ar = np.zeros(4000)
+    for k in range(1, ar.size):
+        ar[k] = 0.95 * ar[k - 1] + white[k]
+    B = uncertainty.bandwidth([ar])
+    assert 30 < B < 120  # 0.95^B = 0.05 at B = 58
+    J = rng.standard_normal((50, 2))
+    r = rng.standard_normal(50)
+    S = uncertainty.score_covariance([J], [r], 2)
+    g = J * r[:, None]
+    direct = g.T @ g + sum((1 - lag / 3) * (g[:-lag].T @ g[lag:] + g[lag:].T @ g[:-lag]) for lag in (1, 2))
+    np.testing.assert_allclose(S, direct, rtol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def paper_fit(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    assert cli.main(["fit", str(ROOT / "data/paper2019"), "--out", str(out)]) == 0
+    return out, json.loads((out / "fit.json").read_text())
+
+
+def test_paper2019_fit_reproduces_the_published_numbers(paper_fit):
+    out, fit_ = paper_fit
+    tr = np.load(out / "traces.npz")
+    labels = [str(s) for s in tr["labels"]]
+    model, meas, mask = tr["model"][..., 0], tr["measured"][..., 0], tr["mask"][..., 0] > 0
+    for j, lab in enumerate(labels):
+        for c in range(model.shape[0]):
+            if not mask[c, j]:
+                continue
+            if lab.startswith("lor-sweep"):
+                assert abs(model[c, j] / meas[c, j] - 1) < 0.05, (lab, c, model[c, j], meas[c, j])
+            else:
+                assert abs(model[c, j] - meas[c, j]) < 50.0, (lab, model[c, j], meas[c, j])
+    for name, p in fit_["parameters"].items():
+        lo, hi = CLASS_RANGES[name]
+        assert lo <= p["estimate"] <= hi, name
+
+
+def test_paper2019_report_says_what_the_numbers_do_not_determine(paper_fit, capsys):
+    out, fit_ = paper_fit
+    assert fit_["dof"] < 0 and all(p["stderr"] is None for p in fit_["parameters"].values())
+    ident = fit_["identifiability"]
+    assert sum(d["status"] != "determined" for d in ident["directions"]) >= 1
+    assert ident["poorly_determined"]
+    assert cli.main(["report", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "not determined by the data alone" in text
+    fitted = load_vehicle(out / "fitted_vehicle.toml")
+    assert math.isclose(float(fitted.ground.K_m), fit_["parameters"]["ground.K_m"]["estimate"], rel_tol=1e-12)
+    for f in ("measured_vs_model.png", "residuals.png", "cost.png", "correlation.png"):
+        assert (out / f).stat().st_size > 10_000
