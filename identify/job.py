@@ -86,7 +86,7 @@ def fit(folder, out, config: FitConfig = FitConfig(), resume: bool = False, prog
     report.write_traces(out / "traces.npz", problem, y[best], state.x[best])
     result = report.fit_json(problem, state, best, analysis, config.options,
                              np.asarray(parameters.to_theta(problem.static.free, X0[:, :P])), same,
-                             time.perf_counter() - t0, "fitted_vehicle.toml")
+                             time.perf_counter() - t0, "fitted_vehicle.toml", theta)
     rms = {}
     tr = np.load(out / "traces.npz")
     for j, lab in enumerate(problem.labels):

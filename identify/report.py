@@ -83,7 +83,7 @@ def lumped(problem, theta, cov_theta, truth: dict) -> dict:
     return out
 
 
-def fit_json(problem, state, best, analysis, options, starts, same, wall_s, fitted_vehicle) -> dict:
+def fit_json(problem, state, best, analysis, options, starts, same, wall_s, fitted_vehicle, finals=None) -> dict:
     free = problem.static.free
     names = [f.name for f in free]
     truth = truth_values(problem.dataset, names)
@@ -112,7 +112,10 @@ def fit_json(problem, state, best, analysis, options, starts, same, wall_s, fitt
         "cost": float(state.cost[best]), "stop_reason": state.reason[best], "iterations": state.iteration,
         "cost_history": [float(h[best]) for h in state.history], "optimizer": options.optimizer,
         "multistart": {"starts": int(state.x.shape[0]), "best": int(best), "same_optimum": int(np.sum(same)),
-                       "costs": [float(c) for c in state.cost], "stop_reasons": list(state.reason)},
+                       "costs": [float(c) for c in state.cost], "stop_reasons": list(state.reason),
+                       "starts_theta": [[float(v) for v in row] for row in starts],
+                       "finals_theta": [] if finals is None else [[float(v) for v in row] for row in finals],
+                       "same_optimum_mask": [bool(v) for v in same]},
         "n_data": analysis["n_data"], "dof": analysis["dof"], "residual_scale": _f(analysis["residual_scale"]),
         "sigma_Nm": problem.static.sigma, "covariance_method": analysis["covariance_method"],
         "correlation": {"names": names, "matrix": [[_f(v) for v in row] for row in analysis["correlation"]]},
