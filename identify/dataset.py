@@ -195,10 +195,11 @@ def _column(path, header, body, name):
 def _check_torque(path, name, v, moving):
     peak = float(np.max(np.abs(v)))
     if peak > MAX_TORQUE_NM:
-        _err(path, f"column {name!r} reaches |{peak:g}| N m, above {MAX_TORQUE_NM:g} N m: is it in N mm?")
+        _err(path, f"column {name!r} peaks at {peak:g} N m (largest magnitude), above {MAX_TORQUE_NM:g} N m: "
+                   "is it in N mm?")
     if moving and peak < MIN_PEAK_TORQUE_NM:
-        _err(path, f"column {name!r} never exceeds |{peak:g}| N m while driving; axle torques of this machine "
-                   f"are 10^2..10^4 N m (valid peak >= {MIN_PEAK_TORQUE_NM:g} N m): is it in kN m?")
+        _err(path, f"column {name!r} peaks at {peak:g} N m (largest magnitude) while driving; axle torques of "
+                   f"this machine are 10^2..10^4 N m (valid peak >= {MIN_PEAK_TORQUE_NM:g} N m): is it in kN m?")
 
 
 def _time_series(path, header, body):
@@ -289,6 +290,8 @@ def _run(root: Path, where: str, table: dict) -> Run:
         _err(where, "set must be a table of dotted vehicle fields")
     fields = {k: _field_value(f"{where} set", k, v) for k, v in fields.items()}
     path = root / table["file"]
+    if not path.is_file():
+        _err(where, f"file = {table['file']!r}: no such file {path}")
     header, body = read_csv(path)
     if protocol == "steady":
         points, conditions, channels = _steady(path, header, body)

@@ -30,7 +30,7 @@ CASES = {
                                     "kN m"]),
     "unknown_protocol": ("dataset.toml", ["dataset.toml", "run 2", "id 'fws-6.6m'", "unknown protocol 'slalom'",
                                           "known: straight, fws, 4ws, steady"]),
-    "missing_file": ("fws-6.6m.csv", ["missing_file/fws-6.6m.csv", "no such file", "named by dataset.toml"]),
+    "missing_file": ("fws-6.6m.csv", ["missing_file/fws-6.6m.csv", "no such file", "id 'fws-6.6m'"]),
     "duplicate_run_ids": ("dataset.toml", ["dataset.toml", "run 2", "duplicate run id 'straight'", "also run 1",
                                            "unique"]),
 }

@@ -88,27 +88,22 @@ def test_noise_free_time_series_fit_recovers_the_truth(clean, tmp_path):
         assert (tmp_path / "fit" / f).is_file(), f
 
 
-def test_noisy_fit_brackets_the_truth_and_finds_the_offsets(tmp_path):
-    noisy = make(tmp_path / "noisy", None, 3)
-    result = fit(noisy, tmp_path / "fit", FitConfig(free=FREE), progress=False)
-    for name in FREE:
-        p = result["parameters"][name]
-        assert p["stderr"] > 0 and abs(p["estimate"] - p["truth"]) < 4.0 * p["stderr"], (name, p)
-    assert result["covariance_method"].startswith("newey-west")
-    assert len(result["nuisance"]) == len(PROGRAMME)
-
-
 def _fit_cmd(folder, out, *extra):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return [sys.executable, "-m", "tdyn", "fit", str(folder), "--free", *FREE, "--out", str(out), *extra], env
 
 
-def test_killed_fit_resumes_to_the_uninterrupted_result(tmp_path):
+def test_noisy_fit_brackets_the_truth_and_a_killed_fit_resumes_to_it(tmp_path):
     noisy = make(tmp_path / "noisy", None, 5)
     cmd, env = _fit_cmd(noisy, tmp_path / "whole")
     subprocess.run(cmd, env=env, check=True, capture_output=True)
     whole = json.loads((tmp_path / "whole" / "fit.json").read_text())
     assert whole["iterations"] >= 3
+    for name in FREE:
+        p = whole["parameters"][name]
+        assert p["stderr"] > 0 and abs(p["estimate"] - p["truth"]) < 4.0 * p["stderr"], (name, p)
+    assert whole["covariance_method"].startswith("newey-west")
+    assert len(whole["nuisance"]) == len(PROGRAMME)
 
     cmd, env = _fit_cmd(noisy, tmp_path / "killed")
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
