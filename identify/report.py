@@ -262,7 +262,8 @@ def plots(out: Path, fit: dict, traces_path: Path) -> None:
     for i in range(len(names)):
         for j in range(len(names)):
             if np.isfinite(M[i, j]):
-                ax.text(j, i, f"{M[i, j]:.2f}", ha="center", va="center", fontsize=7)
+                ax.text(j, i, f"{M[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                        color="white" if abs(M[i, j]) > 0.6 else "black")
     fig.colorbar(im, ax=ax, label="correlation [-]")
     ax.set_title("parameter correlations")
     _save(fig, out / "correlation.png")

@@ -5,7 +5,7 @@ Covariance in the unconstrained space u (physical parameters and nuisance parame
     time series:     C_u = (J^T J)^+ S (J^T J)^+ with the Newey-West (Bartlett) long-run score
                      covariance S = sum_runs sum_|l|<=B (1 - |l|/(B+1)) sum_t g_t g_{t+l}^T, g_t = J_t r_t,
                      which stays honest when the residuals are correlated in time (road disturbance);
-                     the bandwidth B is where the residuals' autocorrelation first drops below 0.05.
+                     the bandwidth B is the last lag at which the residuals' autocorrelation reaches 0.05.
 The delta method maps to physical values: se(theta_i) = |dtheta_i/du_i| se(u_i); the 95% interval
 is the image of u_i +- 1.96 se(u_i) (the same to first order, and inside the bounds).
 
@@ -37,8 +37,12 @@ ACF_CUT = 0.05
 
 
 def bandwidth(r_runs: list[np.ndarray], max_lag: int = 500) -> int:
-    """Newey-West bandwidth: the first lag at which the pooled autocorrelation of the residual
-    series falls below ACF_CUT (0 for white residuals)."""
+    """Newey-West bandwidth: the last lag (up to max_lag) at which the pooled autocorrelation of the
+    residual series still reaches ACF_CUT in magnitude, or 4 times its sampling noise 1/sqrt(n) if
+    that is larger (so about 0 for white residuals). The last, not the
+    first: band-limited disturbances (road) have an oscillating autocorrelation whose negative lobes
+    cancel much of the positive one in the long-run variance; cutting at the first small value would
+    keep only the positive part and overstate the standard errors."""
     num = np.zeros(max_lag + 1)
     den = sum(float(np.sum(r * r)) for r in r_runs)
     if den == 0.0:
@@ -48,8 +52,10 @@ def bandwidth(r_runs: list[np.ndarray], max_lag: int = 500) -> int:
         for lag in range(min(max_lag, n - 1) + 1):
             num[lag] += float(np.dot(r[: n - lag], r[lag:]))
     acf = num / den
-    below = np.nonzero(acf[1:] < ACF_CUT)[0]
-    return int(below[0]) if below.size else max_lag
+    # The sampling noise of an autocorrelation estimate is about 1/sqrt(n): count only what exceeds 4x it.
+    cut = max(ACF_CUT, 4.0 / math.sqrt(sum(r.size for r in r_runs)))
+    above = np.nonzero(np.abs(acf[1:]) >= cut)[0]
+    return int(above[-1]) + 1 if above.size else 0
 
 
 def score_covariance(J_runs: list[np.ndarray], r_runs: list[np.ndarray], B: int) -> np.ndarray:

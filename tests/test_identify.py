@@ -130,7 +130,7 @@ def test_hac_bandwidth_and_score_covariance():
     for k in range(1, ar.size):
         ar[k] = 0.95 * ar[k - 1] + white[k]
     B = uncertainty.bandwidth([ar])
-    assert 30 < B < 120  # 0.95^B = 0.05 at B = 58
+    assert 58 <= B <= 500  # 0.95^B = 0.05 at B = 58; sampling noise of the autocorrelation adds lags
     J = rng.standard_normal((50, 2))
     r = rng.standard_normal(50)
     S = uncertainty.score_covariance([J], [r], 2)
