@@ -3,7 +3,7 @@ one Jacobian of the fit costs in forward mode, finite differences and reverse mo
 
     python benchmarks/fit.py [--quick] [--dataset DIR] [--free NAME ...] [--max-iterations N]
                              [--solvers tdyn,scipy,mujoco] [--scipy-method trf|lm]
-                             [--mujoco-batch vmap|loop] [--reverse-steps 50,100] [--reverse-timeout-s 300]
+                             [--mujoco-batch vmap|loop] [--reverse-steps 25,50] [--reverse-timeout-s 300]
 
 The problem is the one `tdyn fit DIR` solves: `identify.job.prepare(DIR, FitConfig(free=...))` with
 the default FitConfig (default free set of the vehicle's ground type, one sensor offset per
@@ -49,13 +49,14 @@ cost F = |r|^2 / 2 of the same residual function from the same X0:
    over the median of one residual evaluation. A reverse-mode Jacobian of the P physical columns,
    `jax.jit(jax.jacrev(u -> residuals._evaluate(problem.static, x(u), problem.arrays,
    with_jacobian=False)[0]))` with the nuisance entries of x held at X0, runs in its own process,
-   killed when it passes --reverse-timeout-s (default 300 s) or the memory limit (70% of the memory
-   available at start); it is tried on the full horizon (not with --quick) and timed on the shorter
-   horizons of --reverse-steps (the first steps of every run: the driver inputs, data and masks cut
-   to that many samples), where one evaluation and the forward-mode Jacobian are timed in the same
-   interleaved rounds (2 rounds: 5 evaluations, 3 forward Jacobians, 1 reverse), so each cost is a
-   multiple of a rollout of the same horizon; the full-horizon reverse cost is then extrapolated in
-   proportion to the residual rows (labelled as an estimate). The forward-mode Jacobian's physical
+   killed when it passes --reverse-timeout-s (default 300 s; twice that on a short horizon, which
+   times several calls) or the memory limit (70% of the memory available at start); it is tried on
+   the full horizon (not with --quick) and timed on the shorter horizons of --reverse-steps (the
+   first steps of every run: the driver inputs, data and masks cut to that many samples), where one
+   evaluation and the forward-mode Jacobian are timed in the same interleaved rounds (2 rounds: 5
+   evaluations, 3 forward Jacobians, 1 reverse), so each cost is a multiple of a rollout of the same
+   horizon; the full-horizon reverse cost is then extrapolated from the longest of them in proportion
+   to the residual rows (labelled as an estimate). The forward-mode Jacobian's physical
    columns are checked against central finite differences (step eps^(1/3) max(1, |u_j|), 2P
    evaluations): the error of column j is max_i |J_ij - D_ij| / max_i |J_ij|, and the largest over
    j is printed; on the short horizons the reverse-mode Jacobian is checked against forward mode the
@@ -117,7 +118,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--mujoco-batch", choices=("vmap", "loop"), default="vmap",
                     help="how MuJoCo's batched residual calls are evaluated (default vmap)")
     ap.add_argument("--reverse-steps", help="comma-separated short horizons [steps] for reverse mode "
-                                            "(default 50,100; quick: 20)")
+                                            "(default 25,50; quick: 20)")
     ap.add_argument("--reverse-timeout-s", type=float, default=300.0,
                     help="kill the full-horizon reverse-mode Jacobian after this long (default 300)")
     ap.add_argument("--no-jacobian", action="store_true", help="skip part 2 (Jacobian cost)")
@@ -129,7 +130,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.free = args.free or list(QUICK_FREE)
         args.max_iterations = args.max_iterations or QUICK_MAX_ITERATIONS
     if args.reverse_steps is None:
-        args.reverse_steps = "20" if args.quick else "50,100"
+        args.reverse_steps = "20" if args.quick else "25,50"
     return args
 
 
@@ -661,8 +662,9 @@ def jacobian_tables(jac: dict | None, reverse: list[dict]) -> list[str]:
                          f"| {r['forward_s'] / r['residual_s']:.1f} | {r['reverse_first_s']:.1f} "
                          f"| {med(r, 'reverse')} | {r['reverse_s'] / r['residual_s']:.0f} "
                          f"| {r['reverse_vs_forward_error']:.1e} | {r['peak_rss_gib']:.1f} |")
-        if jac is not None and "residual_s" in jac and "reverse_s" in short[-1]:
-            r = short[-1]
+        done = [r for r in short if "reverse_s" in r]
+        if jac is not None and "residual_s" in jac and done:
+            r = done[-1]
             est = r["reverse_s"] / r["residual_s"] * jac["n_residuals"] / r["n_residuals"]
             lines += ["", f"Extrapolated to the full horizon (reverse mode pulls back one cotangent per residual row, "
                           f"so its cost in rollouts grows with the rows): about {est:.0f} rollouts = "
@@ -688,7 +690,7 @@ def main(argv=None) -> int:
     if not args.no_jacobian:
         jac = run_worker(args, "jacobian")
         for steps in [int(s) for s in args.reverse_steps.split(",") if s]:
-            r = run_worker(args, "reverse", steps=steps, timeout_s=args.reverse_timeout_s)
+            r = run_worker(args, "reverse", steps=steps, timeout_s=2 * args.reverse_timeout_s)
             r["steps_asked"] = steps
             reverse.append(r)
         if not args.quick:
