@@ -105,7 +105,8 @@ class Dataset:
 
     @property
     def targets(self) -> tuple[str, ...]:
-        """The target channels present in every run of the dataset's kind, in TARGETS order."""
+        """The target channels logged by at least one run, in TARGETS order (masks cover the runs
+        that lack one)."""
         return tuple(t for t in TARGETS if any(t in r.channels for r in self.runs))
 
 

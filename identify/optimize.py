@@ -201,7 +201,7 @@ def optax_fit(problem: Problem, state: FitState, options: Options,
         if options.optimizer == "adam":
             updates, opt_state = opt.update(g, opt_state, x)
         else:
-            updates, opt_state = opt.update(g, opt_state, x, value=v, grad=g, value_fn=lambda z: cost(z, problem.arrays))
+            updates, opt_state = opt.update(g, opt_state, x, value=v, grad=g, value_fn=lambda z: cost(z, arrays))
         return optax.apply_updates(x, updates), opt_state, v, g
 
     x = jnp.asarray(state.x[0])

@@ -138,9 +138,10 @@ def write_traces(path: Path, problem, y: np.ndarray, x: np.ndarray) -> None:
     P, n = problem.n_phys, problem.static.n_entries
     off = x[P:P + n] if problem.static.offsets else np.zeros(n)
     g = x[-1] if problem.static.gain else 1.0
+    front = np.array([t == "front_axle_torque_Nm" for t in problem.static.targets])[:, None, None]
     buf = io.BytesIO()
     np.savez(buf, t=problem.t, measured=np.asarray(problem.arrays.data)[:, :n], mask=np.asarray(problem.arrays.mask)[:, :n],
-             model=g * y[:, :n] + np.where(np.arange(y.shape[0])[:, None, None] == 0, off[None, :, None], 0.0),
+             model=np.where(front, g * y[:, :n] + off[None, :, None], y[:, :n]),
              labels=np.array(problem.labels), targets=np.array(problem.static.targets))
     files.atomic_write_bytes(path, buf.getvalue())
 

@@ -8,7 +8,7 @@ series is a rollout from rest; a steady run is one steady state per point (presc
 the run's carrier speed: in a steady state the axle torques do not depend on which source holds it).
 
 The weighted residual of target channel c, run r, sample k is
-    e = mask * (g * y_model + o_r * [c is front] - y_measured) / sigma,
+    e = mask * (g_c * y_model + o_r * [c is front] - y_measured) / sigma,  g_c = g on the front channel, else 1,
 optionally passed through the Huber function (r = psi(e), sum r^2 / 2 = sum huber(e)), plus one
 residual (theta_i - mean_i) / sd_i per Gaussian prior. `evaluate` returns the residuals and their
 Jacobian: forward mode (jax.jacfwd) through the rollouts for the physical parameters, closed form for
@@ -254,20 +254,21 @@ def _evaluate(static: Static, x, arrays: Arrays, with_jacobian: bool = True):
         dy, y = jax.jacfwd(lambda uu: (lambda m: (m, m))(model(uu)), has_aux=True)(u)
     else:
         y = model(u)
-    front = (jnp.arange(C) == 0).astype(x.dtype)[:, None, None]
+    front = jnp.asarray([t == "front_axle_torque_Nm" for t in static.targets], x.dtype)[:, None, None]
+    gain = 1.0 + front * (g - 1.0)  # the offsets and the gain belong to the front-axle torque sensor
     m = arrays.mask
-    e = m * (g * y + front * off[None, :, None] - arrays.data) / static.sigma
+    e = m * (gain * y + front * off[None, :, None] - arrays.data) / static.sigma
     psi, dpsi = _huber(e, static.huber) if static.huber else (e, jnp.ones_like(e))
     theta = prm.to_theta(static.free, u)
     priors = [(i, f) for i, f in enumerate(static.free) if f.prior_sd is not None]
     r = jnp.concatenate([psi.reshape(-1)] + [((theta[i] - f.prior_mean) / f.prior_sd)[None] for i, f in priors])
     if not with_jacobian:
         return r, y
-    cols = [(m * g / static.sigma)[..., None] * dy]
+    cols = [(m * gain / static.sigma)[..., None] * dy]
     if static.offsets:
         cols.append((m * front / static.sigma)[..., None] * jnp.eye(R, static.n_entries, dtype=x.dtype)[None, :, None, :])
     if static.gain:
-        cols.append((m * y / static.sigma)[..., None])
+        cols.append((m * front * y / static.sigma)[..., None])
     J = (dpsi[..., None] * jnp.concatenate(cols, axis=-1)).reshape(C * R * N, -1)
     if priors:
         dth = jax.jacfwd(lambda uu: prm.to_theta(static.free, uu))(u).diagonal()
