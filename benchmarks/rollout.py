@@ -59,6 +59,7 @@ from jax.sharding import NamedSharding, PartitionSpec
 from scipy.integrate import solve_ivp
 
 import tdyn
+from machine import cpu_name, git_revision, shown
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = ROOT / "data" / "ewh35" / "vehicle.toml"
@@ -249,31 +250,6 @@ def run_worker(args, dtype: str, devices: int, drive: str) -> dict:
     env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}".strip()
     done = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, check=True, env=env)
     return json.loads(done.stdout.strip().splitlines()[-1])
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def git_revision() -> str:
-    try:
-        done = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=ROOT, capture_output=True, text=True,
-                              check=False)
-    except OSError:
-        return "unknown"
-    return done.stdout.strip() or "unknown"
-
-
-def shown(path: Path) -> str:
-    """path relative to the repository root where it lies inside it."""
-    path = path.resolve()
-    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
 def rel(a: float, b: float) -> float:
