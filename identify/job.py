@@ -83,16 +83,12 @@ def fit(folder, out, config: FitConfig = FitConfig(), resume: bool = False, prog
     estimates = {f.name: float(v) for f, v in zip(problem.static.free, analysis["theta"])}
     vehicle_path = Path(config.vehicle or problem.dataset.vehicle)
     files.atomic_write_text(out / "fitted_vehicle.toml", report.fitted_vehicle_toml(vehicle_path, estimates))
-    report.write_traces(out / "traces.npz", problem, y[best], state.x[best])
+    tr = report.traces(problem, y[best], state.x[best])
+    report.write_traces(out / "traces.npz", tr)
     result = report.fit_json(problem, state, best, analysis, config.options,
                              np.asarray(parameters.to_theta(problem.static.free, X0[:, :P])), same,
                              time.perf_counter() - t0, "fitted_vehicle.toml", theta)
-    rms = {}
-    tr = np.load(out / "traces.npz")
-    for j, lab in enumerate(problem.labels):
-        m = tr["mask"][:, j] > 0
-        rms[lab] = float(np.sqrt(np.mean((tr["model"][:, j] - tr["measured"][:, j])[m] ** 2))) if m.any() else None
-    result["residual_rms_Nm"] = rms
+    result["residual_rms_Nm"] = report.residual_rms(tr)
     files.write_json(out / "fit.json", result)
-    report.plots(out, result, out / "traces.npz")
+    report.plots(out, result, tr)
     return result

@@ -114,13 +114,18 @@ def _lm_step(J, r, x, lam):
     return dx, predicted, D, g
 
 
+def _orthogonal(g, D, cost, gtol) -> bool:
+    """MINPACK's gradient test: max_j |(J^T r)_j| / sqrt(D_j * 2F) <= gtol."""
+    return bool(np.max(np.abs(g) / np.sqrt(D * 2.0 * max(cost, 1e-300))) <= gtol)
+
+
 def _tests(options, x, dx, D, g, cost, new_cost, predicted):
     sq = np.sqrt(D)
     if np.linalg.norm(dx * sq) <= options.xtol * (np.linalg.norm(x * sq) + options.xtol):
         return "step"
     if cost > 0 and (cost - new_cost) <= options.ftol * cost and predicted <= options.ftol * cost:
         return "cost"
-    if new_cost == 0.0 or np.max(np.abs(g) / np.sqrt(D * 2.0 * max(new_cost, 1e-300))) <= options.gtol:
+    if new_cost == 0.0 or _orthogonal(g, D, new_cost, options.gtol):
         return "gradient"
     return None
 
@@ -159,7 +164,7 @@ def levenberg_marquardt(problem: Problem, state: FitState, options: Options,
                 state.lam[s] *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 state.nu[s] = 2.0
             else:
-                reason = "gradient" if np.max(np.abs(g) / np.sqrt(D * 2.0 * max(state.cost[s], 1e-300))) <= options.gtol else None
+                reason = "gradient" if _orthogonal(g, D, state.cost[s], options.gtol) else None
                 state.lam[s] *= state.nu[s]
                 state.nu[s] *= 2.0
                 if reason is None and state.lam[s] > LAMBDA_MAX:

@@ -104,7 +104,6 @@ def fit_json(problem, state, best, analysis, options, starts, same, wall_s, fitt
         params[f.name] = entry
     nuis = {n: {"estimate": float(v), "stderr": _f(s)} for n, v, s in
             zip(problem.nuisance_names, analysis["nuisance"], analysis["nuisance_stderr"])}
-    cov = analysis["correlation"] * np.outer(analysis["stderr"], analysis["stderr"])
     return {
         "dataset": str(problem.dataset.root), "vehicle": str(problem.dataset.vehicle),
         "synthetic": problem.dataset.synthetic, "fitted_vehicle": fitted_vehicle,
@@ -120,7 +119,7 @@ def fit_json(problem, state, best, analysis, options, starts, same, wall_s, fitt
         "sigma_Nm": problem.static.sigma, "covariance_method": analysis["covariance_method"],
         "correlation": {"names": names, "matrix": [[_f(v) for v in row] for row in analysis["correlation"]]},
         "identifiability": analysis["identifiability"],
-        "lumped": lumped(problem, analysis["theta"], np.nan_to_num(cov), truth),
+        "lumped": lumped(problem, analysis["theta"], np.nan_to_num(analysis["cov_theta"]), truth),
         "dt_s": problem.dt_s, "wall_s": wall_s,
     }
 
@@ -134,15 +133,31 @@ def fitted_vehicle_toml(vehicle: Path, estimates: dict) -> str:
     return head + dumps_toml(raw)
 
 
-def write_traces(path: Path, problem, y: np.ndarray, x: np.ndarray) -> None:
+def traces(problem, y: np.ndarray, x: np.ndarray) -> dict:
+    """Measured and fitted channels [C, R, N] (with the sensor offsets and gain at x), masks, the grid
+    and the labels: what traces.npz holds and the plots draw."""
     P, n = problem.n_phys, problem.static.n_entries
     off = x[P:P + n] if problem.static.offsets else np.zeros(n)
     g = x[-1] if problem.static.gain else 1.0
     front = np.array([t == "front_axle_torque_Nm" for t in problem.static.targets])[:, None, None]
+    return {"t": problem.t, "measured": np.asarray(problem.arrays.data)[:, :n],
+            "mask": np.asarray(problem.arrays.mask)[:, :n],
+            "model": np.where(front, g * y[:, :n] + off[None, :, None], y[:, :n]),
+            "labels": np.array(problem.labels), "targets": np.array(problem.static.targets)}
+
+
+def residual_rms(tr) -> dict:
+    """RMS of model - measured [N m] per run (None for a run without data)."""
+    out = {}
+    for j, lab in enumerate(tr["labels"]):
+        m = tr["mask"][:, j] > 0
+        out[str(lab)] = float(np.sqrt(np.mean((tr["model"][:, j] - tr["measured"][:, j])[m] ** 2))) if m.any() else None
+    return out
+
+
+def write_traces(path: Path, tr: dict) -> None:
     buf = io.BytesIO()
-    np.savez(buf, t=problem.t, measured=np.asarray(problem.arrays.data)[:, :n], mask=np.asarray(problem.arrays.mask)[:, :n],
-             model=np.where(front, g * y[:, :n] + off[None, :, None], y[:, :n]),
-             labels=np.array(problem.labels), targets=np.array(problem.static.targets))
+    np.savez(buf, **tr)
     files.atomic_write_bytes(path, buf.getvalue())
 
 
@@ -183,14 +198,13 @@ def summary_table(fit: dict) -> str:
     return "\n".join(lines)
 
 
-def plots(out: Path, fit: dict, traces_path: Path) -> None:
-    """measured_vs_model.png, residuals.png, cost.png, correlation.png in out."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+def plots(out: Path, fit: dict, tr) -> None:
+    """measured_vs_model.png, residuals.png, cost.png, correlation.png in out, from the traces
+    (the mapping `traces` returns, or traces.npz loaded)."""
     import matplotlib.pyplot as plt
 
-    tr = np.load(traces_path)
+    from tdyn.plots import save
+
     t, meas, model, mask = tr["t"], tr["measured"], tr["model"], tr["mask"] > 0
     labels, targets = [str(s) for s in tr["labels"]], [str(s) for s in tr["targets"]]
     steady = t.size == 1
@@ -206,7 +220,7 @@ def plots(out: Path, fit: dict, traces_path: Path) -> None:
         ax.set_title("steady targets and the fitted model")
         ax.legend()
         ax.grid(alpha=0.3)
-        _save(fig, out / "measured_vs_model.png")
+        save(fig, out / "measured_vs_model.png")
         fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
         for c, name in enumerate(targets):
             m = mask[c, :, 0]
@@ -215,7 +229,7 @@ def plots(out: Path, fit: dict, traces_path: Path) -> None:
         ax.set_ylabel("model - target [N m]")
         ax.axhline(0, color="k", lw=0.8)
         ax.legend()
-        _save(fig, out / "residuals.png")
+        save(fig, out / "residuals.png")
     else:
         R = len(labels)
         cols = min(3, R)
@@ -245,7 +259,7 @@ def plots(out: Path, fit: dict, traces_path: Path) -> None:
                 axes.flat[0].legend(fontsize=8)
             fig.suptitle("front-axle torque: measured and fitted model" if kind == "measured_vs_model"
                          else "residuals (measured - fitted model)")
-            _save(fig, out / f"{kind}.png")
+            save(fig, out / f"{kind}.png")
     fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
     hist = np.asarray(fit["cost_history"])
     ax.semilogy(np.arange(hist.size), np.maximum(hist, 1e-300), "o-")
@@ -253,7 +267,7 @@ def plots(out: Path, fit: dict, traces_path: Path) -> None:
     ax.set_ylabel("cost  F = |r|^2 / 2  [-]")
     ax.set_title(f"cost history ({fit['optimizer']}, stopped on {fit['stop_reason']})")
     ax.grid(alpha=0.3, which="both")
-    _save(fig, out / "cost.png")
+    save(fig, out / "cost.png")
     names = fit["correlation"]["names"]
     M = np.array([[np.nan if v is None else v for v in row] for row in fit["correlation"]["matrix"]], float)
     fig, ax = plt.subplots(figsize=(1.0 + 0.8 * len(names), 0.6 + 0.8 * len(names)), constrained_layout=True)
@@ -267,13 +281,5 @@ def plots(out: Path, fit: dict, traces_path: Path) -> None:
                         color="white" if abs(M[i, j]) > 0.6 else "black")
     fig.colorbar(im, ax=ax, label="correlation [-]")
     ax.set_title("parameter correlations")
-    _save(fig, out / "correlation.png")
+    save(fig, out / "correlation.png")
 
-
-def _save(fig, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    files.atomic_write_bytes(path, buf.getvalue())

@@ -118,7 +118,7 @@ def analyse(problem, x: np.ndarray, r: np.ndarray, J: np.ndarray) -> dict:
         "covariance_method": method,
         "theta": theta, "stderr": se if finite else np.full(P, math.nan),
         "ci95": np.where(np.isfinite(se)[:, None], ci, math.nan) if finite else np.full((P, 2), math.nan),
-        "correlation": corr, "nuisance": x[P:], "nuisance_stderr": se_u[P:],
+        "correlation": corr, "cov_theta": cov_theta, "nuisance": x[P:], "nuisance_stderr": se_u[P:],
         "identifiability": ident,
     }
     return out
@@ -161,7 +161,7 @@ def identifiability(problem, u: np.ndarray, J: np.ndarray, r: np.ndarray, dof: i
         directions.append({"singular_value": float(sv[i]), "relative": float(ratio),
                            "sd": None if not math.isfinite(rel_sd) else float(rel_sd), "status": status,
                            "combination": {names[j]: float(v[j]) for j in range(P)}, "text": text})
-    notes = lumped_notes(problem, theta)
+    notes = lumped_notes(problem)
     for pair in lumped_pairs(problem):
         if all(n in names for n in pair) and any(d["status"] != "determined" for d in directions):
             flagged.update(pair)
@@ -204,5 +204,5 @@ def lumped_pairs(problem) -> list[tuple[str, str]]:
     return out
 
 
-def lumped_notes(problem, theta) -> list[str]:
+def lumped_notes(problem) -> list[str]:
     return [LUMPS[pair] for pair in lumped_pairs(problem)]

@@ -328,7 +328,7 @@ def cmd_report(args) -> int:
     fit = json.loads((d / "fit.json").read_text())
     print(report.summary_table(fit))
     if (d / "traces.npz").is_file():
-        report.plots(d, fit, d / "traces.npz")
+        report.plots(d, fit, np.load(d / "traces.npz"))
         print(f"redrew the plots in {d}/")
     return 0
 
