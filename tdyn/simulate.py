@@ -29,13 +29,15 @@ from tdyn.vehicle import State, derivative
 
 
 def solve_dense(Amat, b):
-    """Solve the small dense system Amat x = b by unrolled Gaussian elimination with partial pivoting.
+    """Solve the small dense system Amat x = b (b [n] or [n, k]) by unrolled Gaussian elimination with
+    partial pivoting.
 
     n is static and small (< 20); unrolled elementwise code vectorises under vmap, where batched
     LAPACK calls on the CPU run one tiny matrix at a time.
     """
     n = b.shape[0]
-    M = jnp.concatenate([Amat, b[:, None]], axis=1)
+    B = b.reshape(n, -1)
+    M = jnp.concatenate([Amat, B], axis=1)
     for k in range(n):
         col = jnp.abs(M[k:, k])
         p = k + jnp.argmax(col)
@@ -45,35 +47,85 @@ def solve_dense(Amat, b):
         pivot = M[k, k]
         factors = M[k + 1:, k] / pivot
         M = M.at[k + 1:].add(-factors[:, None] * M[k][None, :])
-    x = jnp.zeros((n,), b.dtype)
+    x = jnp.zeros_like(B)
     for k in reversed(range(n)):
-        x = x.at[k].set((M[k, n] - jnp.dot(M[k, k + 1:n], x[k + 1:])) / M[k, k])
-    return x
+        x = x.at[k].set((M[k, n:] - M[k, k + 1:n] @ x[k + 1:]) / M[k, k])
+    return x.reshape(b.shape)
 
 
-def step(params: VehicleParams, state: State, inputs: Inputs):
-    """One Rosenbrock-Euler step of size params.sim.dt_s. Returns (new state, outputs at the old one)."""
-    h = params.sim.dt_s
+def _rates(params: VehicleParams, pose, z, inputs: Inputs, unravel):
+    """(f(z) raveled, outputs) of vehicle.derivative at pose and integrated states z."""
+    _, rates, outputs = derivative(params, State(pose=pose, dyn=unravel(z)), inputs)
+    return ravel_pytree(rates)[0], outputs
+
+
+def _advance_pose(pose, dyn1, h):
+    """Semi-implicit Euler for the pose (x, y, psi) from the new body velocities."""
+    v_x, v_y, r = dyn1.body[0], dyn1.body[1], dyn1.body[2]
+    psi1 = pose[2] + h * r
+    return jnp.stack([
+        pose[0] + h * (v_x * jnp.cos(psi1) - v_y * jnp.sin(psi1)),
+        pose[1] + h * (v_x * jnp.sin(psi1) + v_y * jnp.cos(psi1)),
+        psi1,
+    ])
+
+
+def _finish(state: State, z1, outputs, unravel, h):
+    dyn1 = unravel(z1)
+    outputs = {**outputs, "x_m": state.pose[0], "y_m": state.pose[1], "heading_rad": state.pose[2]}
+    return State(pose=_advance_pose(state.pose, dyn1, h), dyn=dyn1), outputs
+
+
+def _linearised(params, state, inputs):
+    """z0, f(z0), the outputs, M = I - h J with J = df/dz by forward mode, and the unravel function."""
     z0, unravel = ravel_pytree(state.dyn)
 
     def f(z):
-        _, rates, outputs = derivative(params, State(pose=state.pose, dyn=unravel(z)), inputs)
-        fz, _ = ravel_pytree(rates)
+        fz, outputs = _rates(params, state.pose, z, inputs, unravel)
         return fz, (fz, outputs)
 
     J, (fz, outputs) = jax.jacfwd(f, has_aux=True)(z0)
-    n = z0.shape[0]
-    z1 = z0 + solve_dense(jnp.eye(n, dtype=z0.dtype) - h * J, h * fz)
-    dyn1 = unravel(z1)
-    v_x, v_y, r = dyn1.body[0], dyn1.body[1], dyn1.body[2]
-    psi1 = state.pose[2] + h * r
-    pose1 = jnp.stack([
-        state.pose[0] + h * (v_x * jnp.cos(psi1) - v_y * jnp.sin(psi1)),
-        state.pose[1] + h * (v_x * jnp.sin(psi1) + v_y * jnp.cos(psi1)),
-        psi1,
-    ])
-    outputs = {**outputs, "x_m": state.pose[0], "y_m": state.pose[1], "heading_rad": state.pose[2]}
-    return State(pose=pose1, dyn=dyn1), outputs
+    M = jnp.eye(z0.shape[0], dtype=z0.dtype) - params.sim.dt_s * J
+    return z0, fz, outputs, M, unravel
+
+
+@jax.custom_jvp
+def step(params: VehicleParams, state: State, inputs: Inputs):
+    """One Rosenbrock-Euler step of size params.sim.dt_s. Returns (new state, outputs at the old one).
+
+    Differentiating it (jax.jvp, jacfwd, grad) uses the exact tangent of the step, written out
+    instead of traced through the nested jacfwd: with dz = M^-1 h f and M = I - h J,
+
+        d(dz) = M^-1 h (df + dJ dz),
+
+    where df + dJ dz, with dz held fixed, is the tangent of g(z, p) = f(z, p) + J(z, p) dz, one
+    jvp of f in direction dz. A parameter tangent then costs about two evaluations of f per step,
+    where forward mode through the traced jacfwd costs n + 1 (one per state). (A tangent of dt_s
+    adds M^-1 dh (f + J dz).)
+    """
+    z0, fz, outputs, M, unravel = _linearised(params, state, inputs)
+    return _finish(state, z0 + solve_dense(M, params.sim.dt_s * fz), outputs, unravel, params.sim.dt_s)
+
+
+@step.defjvp
+def _step_jvp(primals, tangents):
+    params, state, inputs = primals
+    d_params, d_state, d_inputs = tangents
+    z0, fz, outputs, M, unravel = _linearised(params, state, inputs)
+    h = params.sim.dt_s
+    sol = solve_dense(M, jnp.concatenate([h * fz[:, None], jnp.eye(z0.shape[0], dtype=z0.dtype)], axis=1))
+    dz, M_inv = sol[:, 0], sol[:, 1:]
+
+    def g(p, pose, z, u):
+        (f, outs), (Jdz, _) = jax.jvp(lambda zz: _rates(p, pose, zz, u, unravel), (z,), (dz,))
+        return f + Jdz, outs
+
+    dz0 = ravel_pytree(d_state.dyn)[0]
+    dh = d_params.sim.dt_s
+    (g0, _), (dg, d_outputs) = jax.jvp(g, (params, state.pose, z0, inputs), (d_params, d_state.pose, dz0, d_inputs))
+    d_z1 = dz0 + M_inv @ (h * dg + dh * g0)
+    return jax.jvp(lambda pose, z1, hh, outs: _finish(State(pose=pose, dyn=state.dyn), z1, outs, unravel, hh),
+                   (state.pose, z0 + dz, h, outputs), (d_state.pose, d_z1, dh, d_outputs))
 
 
 def _rollout(params: VehicleParams, state0: State, inputs: Inputs):

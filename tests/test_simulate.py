@@ -104,6 +104,28 @@ def test_rollout_gradients_match_central_differences():
         assert jac[i] == pytest.approx(fd, rel=1e-4), FIELDS[i]
 
 
+def test_written_out_tangent_of_the_step_equals_forward_mode_through_it():
+    """simulate.step's custom JVP against jax.jacfwd traced through the plain step (step.fun), over
+    a start from rest that passes through the transient, with a time-step tangent as well."""
+    fields = FIELDS + ("sim.dt_s",)
+    x0 = jnp.stack([tdyn.get_field(REF, n) for n in fields])
+    u = scenario.straight(1.5, float(REF.sim.dt_s), 3.0, ramp_s=0.5)
+
+    def torques(step, values):
+        p = REF
+        for name, v in zip(fields, values):
+            p = tdyn.set_field(p, name, v)
+        s0 = tdyn.initial_state(p, jax.tree.map(lambda a: a[0], u))
+        _, out = jax.lax.scan(lambda s, uu: step(p, s, uu), s0, u)
+        return jnp.stack([out["front_axle_torque_Nm"], out["x_m"]])[:, ::25]
+
+    written = jax.jit(jax.jacfwd(lambda x: torques(simulate.step, x)))(x0)
+    traced = jax.jit(jax.jacfwd(lambda x: torques(simulate.step.fun, x)))(x0)
+    scale = np.max(np.abs(traced), axis=(0, 1))
+    assert np.all(scale > 0)
+    np.testing.assert_array_less(np.max(np.abs(written - traced), axis=(0, 1)) / scale, 1e-10)
+
+
 def test_reverse_mode_through_the_rollout_matches_forward_mode():
     x0 = jnp.stack([tdyn.get_field(REF, n) for n in FIELDS])
     short = lambda x: front_after(x, duration=1.0)
