@@ -128,18 +128,47 @@ def _step_jvp(primals, tangents):
                    (state.pose, z0 + dz, h, outputs), (d_state.pose, d_z1, dh, d_outputs))
 
 
-def _rollout(params: VehicleParams, state0: State, inputs: Inputs):
+def _rollout(params: VehicleParams, state0: State, inputs: Inputs, checkpoint_steps: int | None = None):
     def body(state, u):
         return step(params, state, u)
 
-    return jax.lax.scan(body, state0, inputs)
+    if checkpoint_steps is None:
+        return jax.lax.scan(body, state0, inputs)
+    return _segmented_scan(body, state0, inputs, checkpoint_steps)
 
 
-rollout = jax.jit(_rollout)
+def _segmented_scan(body, state0, inputs, segment: int):
+    """lax.scan(body, state0, inputs) as an outer scan over segments of `segment` steps, each under
+    jax.checkpoint: reverse mode then stores the state at segment ends only and recomputes inside
+    a segment, so its memory grows as N / segment + segment instead of N steps of residuals. The
+    inputs are padded to whole segments; padded steps hold the state and their outputs are dropped."""
+    n = jax.tree.leaves(inputs)[0].shape[0]
+    n_seg = -(-n // segment)
+    pad = n_seg * segment - n
+    padded = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), inputs)
+    live = (jnp.arange(n_seg * segment) < n).reshape(n_seg, segment)
+    chunks = jax.tree.map(lambda a: a.reshape((n_seg, segment) + a.shape[1:]), padded)
+
+    def masked(state, xs):
+        u, keep = xs
+        new, out = body(state, u)
+        return jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, state), out
+
+    @jax.checkpoint
+    def segment_scan(state, xs):
+        return jax.lax.scan(masked, state, xs)
+
+    final, outs = jax.lax.scan(segment_scan, state0, (chunks, live))
+    return final, jax.tree.map(lambda a: a.reshape((n_seg * segment,) + a.shape[2:])[:n], outs)
+
+
+rollout = jax.jit(_rollout, static_argnames="checkpoint_steps")
 rollout.__doc__ = """Roll the vehicle out over inputs with a leading time axis [N].
 
 Returns (final state, outputs) with every output stacked over time ([N] or [N, 4]); output k is
-logged at the start of step k, at time k*dt.
+logged at the start of step k, at time k*dt. checkpoint_steps (static): segments of that many
+steps under jax.checkpoint, for reverse mode through long horizons (`_segmented_scan`); the values
+are the same.
 """
 
 
