@@ -109,3 +109,89 @@ def test_implicit_gradients_match_central_differences():
         h = 1e-5 * float(x0[i])
         fd = (float(f(x0.at[i].add(h))) - float(f(x0.at[i].add(-h)))) / (2 * h)
         assert fwd[i] == pytest.approx(fd, rel=1e-4), FIELDS[i]
+
+
+# A lateral CoG offset on a straight (the seed study's LaR sweep, tests/test_paper2019.py). LaR a:b =
+# (t/2 - y_g):(t/2 + y_g), so the left wheels carry the share (1/2 + e) of each axle, e = y_g / t.
+def at_lar(params, a, axle_diff=None):
+    p = tdyn.set_field(params, "body.cog_y_m", float(params.body.track_m) * (0.5 - a / 10))
+    if axle_diff is not None:
+        p = dataclasses.replace(p, driveline=dataclasses.replace(p.driveline, axle_diff=axle_diff))
+    return p
+
+
+def stiffness_split_and_windup(out):
+    """(s_f, F_f - s_f (F_f + F_r)) of a steady straight run: the front share of the total that equal
+    slips would give (slip stiffness ~ W^1.5), and the front-axle torque beyond it (the wind-up part)."""
+    W = np.asarray(out["wheel_load_N"])
+    Wf, Wr = (W[0] + W[1]) ** 1.5, (W[2] + W[3]) ** 1.5
+    s_f = Wf / (Wf + Wr)
+    f, r = float(out["front_axle_torque_Nm"]), float(out["rear_axle_torque_Nm"])
+    return s_f, f - s_f * (f + r)
+
+
+def h_share(e):
+    """h(e) = (1/2 + e)^2.5 + (1/2 - e)^2.5: how the axle's stiffness-weighted radius loss grows with e."""
+    return (0.5 + e) ** 2.5 + (0.5 - e) ** 2.5
+
+
+@pytest.mark.parametrize("a", [4, 6])
+def test_lateral_offset_moves_the_split_through_the_stiffness_weighted_rolling_radius(a):
+    """Why a lateral CoG offset moves the axle torques of locked axles. Linearised per wheel,
+    T_k ~ C_k s_k with the Janosi-Hanamoto slip stiffness C_k = F_max X/(2K) ~ W_k^1.5 (F_max ~ W,
+    X ~ sqrt(delta) ~ W^0.5) and the slip at carrier speed s_k ~ u - eta_r W_k/(k_z r0) (r_e = r0 -
+    eta_r W/k_z, DESIGN 3.1-3.2). An axle of load W_i split (1/2 +- e) gives W_i^1.5 [g(e) u - b h(e) W_i]
+    with g = sum (1/2 +- e)^1.5, h = sum (1/2 +- e)^2.5: the heavier wheel is both stiffer and smaller,
+    so the axle rolls on a stiffness-weighted radius that falls with e, more for the heavier axle.
+    With the total fixed by the resistances, F_f = s_f F + h(e) * const * W_f^1.5 W_r^1.5 (W_r - W_f) / sum:
+    the wind-up part of the front-axle torque grows as h(e)/h(0) (x1.075 at LaR 4:6, x1.30 at 3:7),
+    and vanishes for equal axle loads or a load-independent rolling radius (next test)."""
+    base = tdyn.steady_state(at_lar(REF, 5, "locked"), U)[1]
+    off = tdyn.steady_state(at_lar(REF, a, "locked"), U)[1]
+    s0, wind0 = stiffness_split_and_windup(base)
+    s1, wind1 = stiffness_split_and_windup(off)
+    assert s1 == pytest.approx(s0, rel=1e-6)  # the offset leaves the axle loads alone
+    assert wind0 > 0.3 * float(base["front_axle_torque_Nm"])
+    assert wind1 / wind0 == pytest.approx(h_share(0.1) / h_share(0.0), rel=0.02)
+    assert float(off["front_axle_torque_Nm"]) > float(base["front_axle_torque_Nm"])
+
+
+@pytest.mark.parametrize("case", ["load-independent rolling radius", "equal axle loads"])
+def test_lateral_offset_leaves_the_split_where_there_is_no_wind_up_part(case):
+    """The two limits of the law above: with r_e independent of load (eta_r -> 0) the slips are equal and
+    the split follows the stiffnesses, s_f, for any e; with equal axle loads (LoR 5:5) front and rear
+    change alike. What is left is the total: thrust moves to the lightly loaded wheels, whose torque arm
+    r_l = r0 - delta is longer (+1.6 % at LaR 4:6 for the locked reference axles at LoR 5:5)."""
+    if case == "load-independent rolling radius":
+        p = tdyn.set_field(REF, "tire.eta_r", 1e-3)
+    else:
+        p = tdyn.set_field(REF, "body.cog_x_m", 0.5 * float(REF.body.wheelbase_m))
+    base = tdyn.steady_state(at_lar(p, 5, "locked"), U)[1]
+    off = tdyn.steady_state(at_lar(p, 4, "locked"), U)[1]
+    share = lambda o: float(o["front_axle_torque_Nm"]) / float(o["front_axle_torque_Nm"] + o["rear_axle_torque_Nm"])
+    assert share(off) == pytest.approx(share(base), abs=1e-3)
+    if case == "load-independent rolling radius":
+        s_f, wind = stiffness_split_and_windup(base)
+        assert abs(wind) < 0.02 * float(base["front_axle_torque_Nm"])
+
+
+def test_lateral_offset_nospin_releases_only_the_heavy_wheel_that_locking_would_brake():
+    """On a straight with the CoG 0.19 m left (LaR 4:6) the left wheels carry 60 % of each axle and
+    roll on the smaller radius, so they have the lower slip at carrier speed: the higher speed demand,
+    the wheels a no-spin may release (DESIGN 3.4; with mismatched rolling radii a NoSPIN keeps the
+    smaller wheel overrunning). It releases one only where locking would brake it: the reference rear-left
+    wheel (locked axles: T_RL < 0). The front-left wheel, as heavy but still driving when locked, stays
+    locked, and so do the lightly loaded right wheels."""
+    p = at_lar(REF, 4)
+    _, o = tdyn.steady_state(p, U)
+    _, o_locked = tdyn.steady_state(at_lar(REF, 4, "locked"), U)
+    W, r_e = np.asarray(o["wheel_load_N"]), np.asarray(o["rolling_radius_m"])
+    lam, T, T_locked = np.asarray(o["wheel_lock"]), np.asarray(o["wheel_torque_Nm"]), np.asarray(o_locked["wheel_torque_Nm"])
+    assert W[0] > W[1] and W[2] > W[3] and r_e[0] < r_e[1] and r_e[2] < r_e[3]
+    assert T_locked[2] < 0 < min(T_locked[0], T_locked[1], T_locked[3])
+    assert lam[2] < 1e-3 and abs(T[2]) < 1.0
+    assert min(lam[0], lam[1], lam[3]) > 0.999 and min(T[0], T[1], T[3]) > 100.0
+    # A heavily loaded wheel that still drives when locked is not released (paper-consistent parameters).
+    pc = tdyn.set_field(tdyn.set_field(p, "tire.eta_r", 0.23), "ground.K_m", 0.0235)
+    _, o = tdyn.steady_state(pc, U)
+    assert np.all(np.asarray(o["wheel_torque_Nm"]) > 100.0) and np.all(np.asarray(o["wheel_lock"]) > 0.99)
