@@ -49,10 +49,21 @@ def test_finding_lor_front_rises(machine):
 
 def test_finding_lar_drift(machine):
     """LaR moves the axle torques far less than LoR (the seed study: not at all); the drift per 100 m
-    is ~0 at 5:5 and grows with the offset, changing side with it. With the paper-consistent
-    parameters the model moves the axle torques by 2.3 % at LaR 4:6 and 7 % at 3:7 (the seed study's
-    "< 2 %" holds only nearer 5:5); with the reference ones the no-spin lets the lightly loaded wheel
-    overrun at large offsets and the change reaches ~40 %."""
+    is ~0 at 5:5 and grows with the offset, changing side with it.
+
+    Why not "< 2 %" at the reference LoR 5.4:4.6: on a locked or no-spin axle the heavier wheel rolls on
+    the smaller radius and is the stiffer one (slip stiffness ~ W^1.5), so a lateral offset lowers each
+    axle's stiffness-weighted rolling radius, the heavier rear axle's more. The wind-up part of the
+    front-axle torque (beyond the split equal slips would give; ~330 N m here, set by the published LoR
+    endpoints) grows as h(e)/h(0): x1.075 at 4:6, x1.30 at 3:7 (tests/test_steady.py pins the law). With
+    the paper-consistent parameters: front +2.3 %, rear -2.2 % at 4:6; +7.0 %, -7.2 % at 3:7 (locked
+    axles +8.3, -9.1 %: the no-spin releases the heavy rear-left wheel, whose locked torque would
+    brake). "< 2 %" holds for |y_g| < 0.18 m (LaR 4.05:5.95 to 5.95:4.05) and, at every LaR, with equal
+    axle loads (next test). With the reference parameters (eta_r 1/3, K 0.015) the wind-up part is
+    ~740 N m and the rear wheels barely drive (slip 0.001): from y_g ~ 0.05 m the heavy rear wheel's
+    locked torque is negative, the no-spin releases it (at 3:7 the heavy front one as well) and the
+    split falls back to the light wheels' (3:7: front -38 %, rear +174 %). Within DESIGN 9's ranges no
+    parameter set that keeps the LoR finding gives less than 6 % at 3:7 (1.5 % at 4:6 at best)."""
     p = REF
     for name, value in PAPER_CONSISTENT.items():
         p = tdyn.set_field(p, name, value)
@@ -73,6 +84,25 @@ def test_finding_lar_drift(machine):
     assert abs(dev[5]) < abs(dev[4]) < abs(dev[3])
     assert abs(dev[5]) < abs(dev[6]) < abs(dev[7])
     assert np.sign(dev[3]) == -np.sign(dev[7])
+
+
+def test_lar_leaves_the_axle_torques_within_2_percent_with_equal_axle_loads():
+    """The seed study's "LaR changes the axle torques by < 2 %" at every LaR of the sweep holds in the
+    model where the axles carry equal loads (LoR 5:5), with the paper-consistent parameters: the wind-up
+    part of the split is zero there (tests/test_steady.py) and only the total moves (+1.3 % at 3:7, as
+    thrust moves to the lightly loaded wheels with the longer torque arm)."""
+    p = REF
+    for name, value in PAPER_CONSISTENT.items():
+        p = tdyn.set_field(p, name, value)
+    p = tdyn.set_field(p, "body.cog_x_m", 0.5 * float(p.body.wheelbase_m))
+    t = float(p.body.track_m)
+    def axles(a):
+        _, o = tdyn.steady_state(tdyn.set_field(p, "body.cog_y_m", t * (0.5 - a / 10)), scenario.constant(3.0))
+        return np.array([float(o["front_axle_torque_Nm"]), float(o["rear_axle_torque_Nm"])])
+    lar = np.array([axles(a) for a in study.LAR])
+    change = np.abs(lar / lar[study.LAR.index(5)] - 1)
+    assert np.max(change) < 0.02
+    assert np.all(change[study.LAR.index(3)] > 0.005)  # it is not zero: the total rises
 
 
 def test_paper_consistent_parameters_reproduce_the_published_lor_endpoints():
