@@ -77,7 +77,10 @@ def nospin_lock(sx_locked, T_locked, width_Nm):
         lambda_L = 1 - s_L (1 - S(T_L / w_T)),  lambda_R = 1 - (1 - s_L)(1 - S(T_R / w_T)).
     sx_locked, T_locked: slip and wheel torque [N m] of each wheel held at carrier speed, shape [4].
     In a tie (straight running) each wheel gets half the release, so the axle carries one locked
-    wheel's braking torque, as the discrete rule does.
+    wheel's braking torque, as the discrete rule does. On a straight with unequal wheel loads (lateral
+    CoG offset) the heavier wheel rolls on the smaller r_e, so it has the higher speed demand: it is the
+    one released, and only once its locked torque turns negative (a NoSPIN on mismatched rolling radii
+    keeps the smaller wheel overrunning); a lightly loaded wheel is never released for its light load.
     """
     sL, sR = sx_locked[0::2], sx_locked[1::2]
     TL, TR = T_locked[0::2], T_locked[1::2]
