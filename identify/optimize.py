@@ -2,15 +2,23 @@
 vmapped multistart, a checkpoint every iteration.
 
 Levenberg-Marquardt (Marquardt's scaling, Nielsen's damping update; Madsen, Nielsen & Tingleff,
-"Methods for non-linear least squares problems", 2004, sections 3.2-3.3): with r, J at x and
-D = diag(J^T J), solve (J^T J + lambda D) dx = -J^T r; accept when the gain ratio
-rho = (F(x) - F(x + dx)) / (L(0) - L(dx)) > 1e-4 (F = |r|^2 / 2, L the linear model), then
+"Methods for non-linear least squares problems", 2004, sections 3.2-3.3), bounded by projection
+(Kanzow, Yamashita & Fukushima, J. Comput. Appl. Math. 172, 2004): the steps are taken in the box
+coordinates v, where a field with two bounds is its position s = (theta - lo) / (hi - lo) in
+[EPS, 1 - EPS] (the parameter itself, scaled) and every other coordinate is the optimiser's own x.
+The logit transform x = logit(s) keeps the model inside the bounds, but a step taken in x near a
+bound sees the flattened sigmoid (d theta / dx -> 0) and cannot come back; in v the Gauss-Newton
+model is that of the parameter. With r, J_v at v and D = diag(J_v^T J_v), a coordinate at a bound
+whose descent direction points out of the box is held (the active set); the rest solve
+(J_v^T J_v + lambda D) dv = -J_v^T r, and v + dv is projected onto the box. Accept when the gain
+ratio rho = (F(v) - F(v + dv)) / (L(0) - L(dv)) > 1e-4 (F = |r|^2 / 2, L the linear model), then
 lambda *= max(1/3, 1 - (2 rho - 1)^3); otherwise lambda *= nu, nu *= 2. Every trial point is
 evaluated with its Jacobian, so an accepted step costs one evaluation. All starts advance in lock
 step through one vmapped evaluation. Each start stops for one of these reasons:
-    "step": |dx * sqrt(D)| <= xtol * (|x * sqrt(D)| + xtol) on an accepted step;
+    "step": |dv * sqrt(D)| <= xtol * (|v * sqrt(D)| + xtol) on an accepted step;
     "cost": the actual and predicted relative reductions are both <= ftol;
-    "gradient": max_j |(J^T r)_j| / sqrt(D_j * 2F) <= gtol (the residual is orthogonal to J);
+    "gradient": max_j |g_j| / sqrt(D_j * 2F) <= gtol, g the projected gradient J_v^T r with the
+        held coordinates' entries zero (the residual is orthogonal to J_v on the free set);
     "stalled": lambda > 1e16: no step reduces the cost;
     "max_iterations".
 
@@ -38,6 +46,8 @@ from tdyn import files
 OPTIMIZERS = ("lm", "adam", "lbfgs")
 ACCEPT = 1e-4
 LAMBDA_MAX = 1e16
+CHECKPOINT_STEPS = 50  # reverse mode (optax): rollout segments under jax.checkpoint
+EPS = 1e-9  # the box of a bounded field in s = (theta - lo) / (hi - lo): [EPS, 1 - EPS]
 
 
 @dataclasses.dataclass
@@ -104,14 +114,39 @@ def _cost(r):
     return 0.5 * np.sum(r * r, axis=-1)
 
 
-def _lm_step(J, r, x, lam):
-    """The damped Gauss-Newton step for one start, with the predicted reduction and scaling."""
-    A = J.T @ J
+def _box(problem: Problem, x):
+    """Box coordinates v [S, K] of optimiser vectors x [S, K], dv/dx, and the box [lo, hi] [K]."""
+    logit = np.zeros(x.shape[-1], bool)
+    logit[:problem.n_phys] = [f.transform == "logit" for f in problem.static.free]
+    s, t = 1.0 / (1.0 + np.exp(-x)), 1.0 / (1.0 + np.exp(x))
+    v = np.where(logit, s, x)
+    slope = np.where(logit, s * t, 1.0)
+    return v, slope, np.where(logit, EPS, -np.inf), np.where(logit, 1.0 - EPS, np.inf), logit
+
+
+def _from_box(v, logit):
+    return np.where(logit, np.log(np.where(logit, v, 0.5)) - np.log1p(-np.where(logit, v, 0.5)), v)
+
+
+def _gradient(J, r, v, lo, hi):
+    """g = J^T r in box coordinates and the held coordinates: at a bound, descent (-g) pointing out."""
     g = J.T @ r
+    held = ((v <= lo * (1.0 + 1e-6)) & (g > 0)) | ((v >= hi - 1e-6 * EPS) & (g < 0))
+    return g, held
+
+
+def _lm_step(J, r, v, lam, lo, hi):
+    """The damped, projected Gauss-Newton step dv for one start in box coordinates, with the
+    predicted reduction, the scaling D and the projected gradient."""
+    A = J.T @ J
+    g, held = _gradient(J, r, v, lo, hi)
     D = np.maximum(np.diag(A), 1e-12 * max(float(np.max(np.diag(A))), 1e-300))
-    dx = np.linalg.solve(A + lam * np.diag(D), -g)
-    predicted = -(g @ dx + 0.5 * dx @ A @ dx)
-    return dx, predicted, D, g
+    free = ~held
+    dv = np.zeros_like(v)
+    dv[free] = np.linalg.solve(A[np.ix_(free, free)] + lam * np.diag(D[free]), -g[free])
+    dv = np.clip(v + dv, lo, hi) - v
+    predicted = -(g @ dv + 0.5 * dv @ A @ dv)
+    return dv, predicted, D, np.where(held, 0.0, g)
 
 
 def _orthogonal(g, D, cost, gtol) -> bool:
@@ -144,22 +179,26 @@ def levenberg_marquardt(problem: Problem, state: FitState, options: Options,
     while not np.all(state.done) and state.iteration < options.max_iterations:
         t0 = time.perf_counter()
         S = state.x.shape[0]
+        v, slope, lo, hi, logit = _box(problem, state.x)
         trial = state.x.copy()
         steps = [None] * S
         for s in range(S):
             if not state.done[s]:
-                steps[s] = _lm_step(J[s], r[s], state.x[s], state.lam[s])
-                trial[s] = state.x[s] + steps[s][0]
+                steps[s] = _lm_step(J[s] / slope[s], r[s], v[s], state.lam[s], lo, hi)
+                trial[s] = _from_box(v[s] + steps[s][0], logit)
         r_t, J_t, y_t = evaluate(problem, trial)
         cost_t = _cost(r_t)
+        v_t, slope_t = _box(problem, trial)[:2]
         for s in range(S):
             if state.done[s]:
                 continue
-            dx, predicted, D, g = steps[s]
+            dv, predicted, D, g = steps[s]
             ok = np.isfinite(cost_t[s]) and predicted > 0 and (state.cost[s] - cost_t[s]) > ACCEPT * predicted
             if ok:
                 rho = (state.cost[s] - cost_t[s]) / predicted
-                reason = _tests(options, state.x[s], dx, D, J_t[s].T @ r_t[s], state.cost[s], cost_t[s], predicted)
+                g_t, held_t = _gradient(J_t[s] / slope_t[s], r_t[s], v_t[s], lo, hi)
+                g_t = np.where(held_t, 0.0, g_t)
+                reason = _tests(options, v[s], dv, D, g_t, state.cost[s], cost_t[s], predicted)
                 state.x[s], r[s], J[s], y[s], state.cost[s] = trial[s], r_t[s], J_t[s], y_t[s], cost_t[s]
                 state.lam[s] *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 state.nu[s] = 2.0
@@ -185,7 +224,8 @@ def optax_fit(problem: Problem, state: FitState, options: Options,
               on_iteration: Callable[[FitState, float], None] | None = None):
     """Minimise F = |r|^2 / 2 with optax from one start: adam, or L-BFGS with optax's zoom line
     search. The gradient is reverse mode (jax.value_and_grad), the cheap direction when there are
-    many parameters. Stops on "cost" (relative change <= ftol over 10 iterations), "gradient"
+    many parameters, through rollouts in jax.checkpoint segments of CHECKPOINT_STEPS steps (memory
+    ~N/K + K steps instead of N). Stops on "cost" (relative change <= ftol over 10 iterations), "gradient"
     (|grad|_inf <= gtol * max(F, 1)) or "max_iterations". Returns (state, r, J, y) like LM."""
     import jax
     import jax.numpy as jnp
@@ -194,7 +234,7 @@ def optax_fit(problem: Problem, state: FitState, options: Options,
     if state.x.shape[0] != 1:
         raise ValueError(f"--optimizer {options.optimizer} runs one start; use --optimizer lm for --multistart")
     opt = optax.adam(options.learning_rate) if options.optimizer == "adam" else optax.lbfgs()
-    static = problem.static
+    static = dataclasses.replace(problem.static, checkpoint_steps=CHECKPOINT_STEPS)
 
     def cost(x, arrays):
         r, _ = _evaluate(static, x, arrays, with_jacobian=False)

@@ -78,6 +78,7 @@ class Static:
     sigma: float
     huber: float | None
     n_entries: int  # real batch entries; the batch may be padded to a multiple of the device count
+    checkpoint_steps: int | None = None  # rollouts in jax.checkpoint segments (reverse mode: optax)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,7 +225,8 @@ def _model(static: Static, theta, arrays: Arrays):
         return jnp.stack([out[c] for c in static.targets])[..., None]
 
     def one(q, u):
-        _, out = simulate.rollout(q, initial_state(q, jax.tree.map(lambda a: a[0], u)), u)
+        _, out = simulate.rollout(q, initial_state(q, jax.tree.map(lambda a: a[0], u)), u,
+                                  checkpoint_steps=static.checkpoint_steps)
         return jnp.stack([out[c] for c in static.targets])
 
     return jnp.swapaxes(jax.vmap(one)(p, arrays.inputs), 0, 1)
