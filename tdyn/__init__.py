@@ -5,6 +5,8 @@ left to the entry point: enable it with `jax.config.update("jax_enable_x64", Tru
 """
 
 from tdyn import scenario as scenario
+from tdyn import study as study
+from tdyn import sweep as sweep
 from tdyn.loads import WHEELS as WHEELS
 from tdyn.params import ParamError as ParamError
 from tdyn.params import VehicleParams as VehicleParams

@@ -1,7 +1,7 @@
 """The `tdyn` command (DESIGN 7). Thin: it parses, validates, calls library functions and writes files.
 
 Every error is one line on stderr naming the file, field and valid range, with exit status 2, and
-nothing is written. Global JAX configuration (float64, and for `fit` the CPU cores exposed as devices)
+nothing is written. Global JAX configuration (float64, for `fit` and `sweep` the CPU cores as devices)
 is set here, at the entry point. The identification commands (fit, check, synth, report) import the
 `identify` package when they run; the physics modules of tdyn never import it.
 """
@@ -61,6 +61,18 @@ def _finite(name, lo, hi):
             raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
         if not (math.isfinite(v) and lo <= v <= hi):
             raise argparse.ArgumentTypeError(f"{name} = {text} is outside the valid range [{lo:g}, {hi:g}]")
+        return v
+    return parse
+
+
+def _count(name):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {text!r}")
         return v
     return parse
 
@@ -225,6 +237,109 @@ def cmd_study(args) -> int:
     print(f"  block rear - block front: {base['block rear']['front_axle_torque_Nm'] - base['block front']['front_axle_torque_Nm']:.0f} N m")
     print(f"wrote {args.out}/ (report.md, tables as .csv and .md, figures as .png)")
     return 0
+
+
+EPILOG_SWEEP = """\
+examples:
+  tdyn sweep data/ewh35/vehicle.toml --steady --grid body.cog_x_m=1.0:2.0:21 --out out/lor
+      steady straight runs over 21 CoG positions (hydrostatic drive, pedal 0.4)
+  tdyn sweep data/ewh35/vehicle.toml --steady --drive speed --grid body.cog_x_m=0.84:1.96:15 \
+      --grid steer.mode=fws,4ws --grid steer.radius_m=4.7,6.6,8.8 --grad --out out/turns
+      steady circles, CoG x steering mode x radius, with d(output)/d(field) columns
+  tdyn sweep data/ewh35/vehicle.toml --drive speed --grid body.cog_y_m=-0.38:0.38:9 --distance-m 100 \
+      --duration-s 75 --out out/drift     straight rollouts from rest: lateral drift over 100 m
+  tdyn sweep data/ewh35/vehicle.toml --drive speed --protocol fws --grid steer.radius_m=4.7,6.6,8.8 \
+      --grid driveline.axle_diff=nospin,locked --out out/fws     steering-cycle rollouts, two drivelines
+
+grid fields: any scalar vehicle field by its dotted name (body.cog_x_m, tire.k_z_N_per_m, ground.K_m,
+...; choices such as driveline.axle_diff=nospin,locked,open compile once each), and the scenario
+fields steer.mode (fws,4ws), steer.radius_m (reference radius: rear-axle centre for FWS, mid-wheelbase
+for 4WS), scenario.carrier_speed_rad_s (default 3), scenario.pedal (0.4), scenario.grade_pct (0),
+scenario.motor_torque_Nm (0). FIELD=start:stop:n is n evenly spaced values, ends included; FIELD=v1,v2
+a list; FIELD=v one value. Every value is checked against the field's range, and the vehicle at
+every corner of the grid.
+
+The points are evaluated in chunks (--chunk, a multiple of the device count) by vmap, sharded over
+every device: the CPU cores (exposed as JAX devices) or the GPUs.
+
+outputs in DIR: table.csv (one row per design point: the grid values, the outputs, with --grad the
+d(output)/d(field) columns; table.parquet too when pyarrow is installed), summary.json (grid, timing,
+devices, output ranges, with --grad the fields ranked by how far they move each output over the
+grid) and one figure per output (OUTPUT.png: lines, or a heatmap over two long numeric axes).
+Exit status 1 when some points did not converge or came out non-finite (they stay in the table).
+"""
+
+
+def cmd_sweep(args) -> int:
+    import jax
+
+    from tdyn import files, sweep
+
+    params = _load(args)
+    axes = [sweep.parse_grid(g) for g in args.grid]
+    if args.distance_m is not None and (args.steady or args.protocol != "straight"):
+        raise CliError("--distance-m applies to straight rollouts (no --steady, --protocol straight)")
+    devices = jax.devices()
+    n = math.prod(len(a.values) for a in axes)
+    header = (f"sweeping {n} design points ({' x '.join(f'{a.name} [{len(a.values)}]' for a in axes)}), "
+              f"{'steady states' if args.steady else args.protocol + ' rollouts'}"
+              f"{', with sensitivities' if args.grad else ''}, drive {params.driveline.drive}, on {len(devices)} "
+              f"{devices[0].platform} device(s); the first chunk includes the compile")
+    try:
+        result = sweep.run(params, axes, args.steady, args.protocol, outputs=args.outputs, grad=args.grad,
+                           duration_s=args.duration_s, distance_m=args.distance_m,
+                           convention=args.radius_convention, chunk=args.chunk, devices=devices,
+                           progress=sweep.Progress(n, header=header))
+    except ValueError as err:
+        if isinstance(err, ParamError):
+            raise
+        raise CliError(str(err)) from None
+    out = Path(args.out)
+    failed = _failed_points(result)
+    summary = {"vehicle": str(args.vehicle), "kind": result.kind, "protocol": args.protocol, "drive": params.driveline.drive,
+               "points": result.n, "grid": {a.name: list(a.values) for a in axes},
+               "outputs": list(result.outputs), "wall_s": result.wall_s, "points_per_s": result.n / result.wall_s,
+               "devices": result.devices, "chunk": result.chunk, "failed_points": failed,
+               "ranges": {k: [float(np.nanmin(result.columns[k])), float(np.nanmax(result.columns[k]))]
+                          for k in result.outputs if np.any(np.isfinite(result.columns[k]))}}
+    if args.grad:
+        summary["sensitivity"] = {k: [{"field": f, "mean_abs_derivative_times_span": v} for f, v in ranked]
+                                  for k, ranked in sweep.sensitivity_ranking(result).items()}
+    if jax.process_index() == 0:
+        made = sweep.write(out, result)
+        files.write_json(out / "summary.json", summary)
+        for k in result.outputs:
+            if k in PLOTTED and np.any(np.isfinite(result.columns[k])):
+                sweep.figure(out / f"{k}.png", result, k)
+    _print_sweep(result, summary)
+    if failed:
+        print(f"tdyn: {failed} of {result.n} design points did not converge or are non-finite "
+              "(kept in the table; see steady_residual)", file=sys.stderr)
+        return 1
+    print(f"wrote {out}/ ({', '.join(made)}, summary.json, figures)")
+    return 0
+
+
+PLOTTED = ("front_axle_torque_Nm", "rear_axle_torque_Nm", "front_share", "windup_power_W", "lateral_deviation_m")
+
+
+def _failed_points(result) -> int:
+    vals = np.stack([result.columns[k] for k in result.outputs], axis=1)
+    bad = ~np.all(np.isfinite(vals), axis=1)
+    if "steady_residual" in result.columns:
+        bad |= ~(result.columns["steady_residual"] < 1e-6)
+    return int(np.sum(bad))
+
+
+def _print_sweep(result, summary) -> None:
+    print(f"{result.n} design points in {result.wall_s:.1f} s ({result.n / result.wall_s:.3g} points/s, compile "
+          f"included) on {result.devices} device(s), chunks of {result.chunk}")
+    print(f"  {'output':<24} {'min':>12} {'max':>12}")
+    for k, (lo, hi) in summary["ranges"].items():
+        print(f"  {k:<24} {lo:12.5g} {hi:12.5g}")
+    for k, ranked in summary.get("sensitivity", {}).items():
+        top = ", ".join(f"{r['field']} {r['mean_abs_derivative_times_span']:.3g}" for r in ranked[:3])
+        print(f"  {k} moves most with: {top}  (mean |d/d field| x span)")
 
 
 EPILOG_FIT = """\
@@ -398,6 +513,42 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     st.set_defaults(func=cmd_study)
 
+    sw = sub.add_parser("sweep", help="evaluate a design grid (steady states or rollouts), with sensitivities",
+                        description="Evaluate the Cartesian product of --grid axes over vehicle and scenario fields: "
+                                    "steady states or rollouts from rest, vmapped in chunks and sharded over every "
+                                    "device; one table row per design point, figures of the chosen outputs.",
+                        epilog=EPILOG_SWEEP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sw.add_argument("vehicle", help="vehicle TOML file (schema: DESIGN.md section 4)")
+    sw.add_argument("--grid", action="append", required=True, metavar="FIELD=start:stop:n|FIELD=v1,v2,...",
+                    help="a grid axis (repeatable; the first axis varies slowest in the table)")
+    sw.add_argument("--steady", action="store_true", help="solve steady states instead of rolling out")
+    sw.add_argument("--protocol", choices=["straight", "fws", "4ws"], default="straight",
+                    help="straight (default), or turns of steer.radius_m with front-wheel or four-wheel steer "
+                         "(rollouts: the steering cycle, values at the end of the circle)")
+    sw.add_argument("--radius-convention", choices=["reference", "outer-front"], default="reference",
+                    help="steer.radius_m is that of the reference point (default) or of the outer front wheel")
+    sw.add_argument("--duration-s", type=_positive("--duration-s"), default=10.0,
+                    help="straight rollouts: length [s] (default 10)")
+    sw.add_argument("--distance-m", type=_positive("--distance-m"),
+                    help="straight rollouts: report lateral_deviation_m at this path length of the rear-axle "
+                         "centre (default: at the end of the run)")
+    sw.add_argument("--outputs", nargs="+", metavar="NAME",
+                    help="scalar outputs (default front_axle_torque_Nm rear_axle_torque_Nm front_share "
+                         "windup_power_W vehicle_speed_mps yaw_rate_rad_s; straight rollouts add "
+                         "lateral_deviation_m path_m)")
+    sw.add_argument("--grad", action="store_true",
+                    help="add d(output)/d(field) columns for every numeric axis (forward mode; implicit "
+                         "derivatives through steady states)")
+    sw.add_argument("--chunk", type=_count("--chunk"), metavar="N",
+                    help="design points per compiled call (default 2048 steady, 256 rollouts; rounded up to a "
+                         "multiple of the device count)")
+    sw.add_argument("--drive", choices=["speed", "torque", "hydrostatic"],
+                    help="drive source (default: the file's driveline.drive)")
+    sw.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a vehicle field for every point, e.g. --set sim.dt_s=0.004 (repeatable)")
+    sw.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    sw.set_defaults(func=cmd_sweep)
+
     f = sub.add_parser("fit", help="identify parameters from a dataset of logs (or published steady numbers)",
                        description="Fit free vehicle parameters to every run of a dataset at once (Levenberg-Marquardt "
                                    "on forward-mode Jacobians), with standard errors, 95%% intervals, correlations and "
@@ -453,10 +604,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cpu_devices() -> None:
-    """Expose the CPU cores as JAX devices (before JAX starts), so a fit spreads its runs over them."""
+    """Expose the CPU cores as JAX devices (before JAX starts), so a fit spreads its runs (a sweep its
+    design points) over them."""
     import os
 
-    if "jax" in sys.modules or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+    # Importing jax does not start its backend (the tdyn package imports jax before main runs); only a
+    # started backend has read XLA_FLAGS already.
+    try:
+        from jax._src.xla_bridge import backends_are_initialized
+    except ImportError:  # a JAX without it: assume started once imported
+        def backends_are_initialized():
+            return "jax" in sys.modules
+    if backends_are_initialized() or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return
     n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
@@ -464,7 +623,7 @@ def _cpu_devices() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command == "fit":
+    if args.command in ("fit", "sweep"):
         _cpu_devices()
     import jax
 

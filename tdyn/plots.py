@@ -93,3 +93,66 @@ def hydraulics(path: str | Path, time_s, outputs: dict, title: str, levels: dict
             a.legend(loc="best", fontsize=8)
     fig.suptitle(title)
     save(fig, path)
+
+
+def sweep_figure(path: str | Path, axes: list, columns: dict, output: str, max_panels: int = 12) -> None:
+    """One output of a design sweep (tdyn.sweep) over its grid axes [each: .name, .values].
+
+    The first axis is the x axis. A second axis with at most 8 values gives one line per value; with
+    more, and both axes numeric, a heatmap of the first two. The remaining axes give one panel per
+    combination (at most max_panels; beyond that the rest are held at their first value, as the
+    title says)."""
+    names = [a.name for a in axes]
+    y = np.asarray(columns[output], dtype=float)
+    x_axis = axes[0]
+    second = axes[1] if len(axes) > 1 else None
+    heat = second is not None and len(second.values) > 8 and x_axis.numeric and second.numeric
+    rest = axes[2:] if second is not None else []
+    combos = [()]
+    for a in rest:
+        combos = [c + (v,) for c in combos for v in a.values]
+    held = ""
+    if len(combos) > max_panels:
+        combos = [c for c in combos if c[1:] == combos[0][1:]][:max_panels] if len(rest) > 1 else combos[:max_panels]
+        held = " (further axes held at their first value)" if len(rest) > 1 else f" (first {max_panels} values)"
+    ncol = min(3, len(combos))
+    nrow = -(-len(combos) // ncol)
+    fig, ax = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 3.9 * nrow), squeeze=False)
+    for k, combo in enumerate(combos):
+        a = ax.flat[k]
+        sel = np.ones(y.size, bool)
+        for r, v in zip(rest, combo):
+            sel &= np.asarray(columns[r.name]) == v
+        xs = np.asarray(x_axis.values)
+        xpos = xs if x_axis.numeric else np.arange(len(xs))
+        if heat:
+            grid = np.full((len(second.values), len(xs)), np.nan)
+            for i, xv in enumerate(xs):
+                for j, sv in enumerate(second.values):
+                    m = sel & (np.asarray(columns[x_axis.name]) == xv) & (np.asarray(columns[second.name]) == sv)
+                    if m.any():
+                        grid[j, i] = y[m][0]
+            im = a.pcolormesh(xs, np.asarray(second.values), grid, shading="nearest", cmap="viridis")
+            fig.colorbar(im, ax=a, label=output)
+            a.set_ylabel(second.name)
+        else:
+            for j, sv in enumerate(second.values if second is not None else [None]):
+                m = sel if sv is None else sel & (np.asarray(columns[second.name]) == sv)
+                order = [np.flatnonzero(m & (np.asarray(columns[x_axis.name]) == xv))[:1] for xv in xs]
+                vals = [y[o[0]] if o.size else np.nan for o in order]
+                a.plot(xpos, vals, "o-", ms=3, label=None if sv is None else f"{second.name} = {sv:g}"
+                       if not isinstance(sv, str) else f"{second.name} = {sv}")
+            a.set_ylabel(output)
+            if second is not None:
+                a.legend(fontsize=7)
+            a.axhline(0.0, color="k", lw=0.5)
+        if not x_axis.numeric:
+            a.set_xticks(xpos, xs)
+        a.set_xlabel(x_axis.name)
+        a.grid(alpha=0.3)
+        title = ", ".join(f"{r.name} = {v:g}" if not isinstance(v, str) else f"{r.name} = {v}" for r, v in zip(rest, combo))
+        a.set_title(title, fontsize=9)
+    for a in list(ax.flat)[len(combos):]:
+        a.set_visible(False)
+    fig.suptitle(f"{output} over {' x '.join(names)}{held}")
+    save(fig, path)

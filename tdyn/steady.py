@@ -19,6 +19,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from tdyn.params import VehicleParams
@@ -28,7 +29,8 @@ from tdyn import loads
 from tdyn.vehicle import State, derivative, drive_source, initial_state, static_rolling_radius
 
 NEWTON_ITERATIONS = 30
-STEP_LENGTHS = 2.0 ** -jnp.arange(12)  # damping factors tried at each iteration, all in parallel
+STEP_LENGTHS = 2.0 ** -np.arange(12)  # damping factors tried at each iteration, all in parallel (numpy: no
+# array at import, so an entry point can still set the device count)
 
 
 def _rates(params, pose, unravel, inputs):

@@ -1,0 +1,221 @@
+"""Design sweeps (tdyn/sweep.py, `tdyn sweep`): grid parsing and refusals, the same table on one and two
+devices and for any chunk size, sensitivities against finite differences of the sweep itself, and
+straight rollouts with their lateral deviation.
+
+Few compiles: the two-device and one-device runs are subprocesses started first and collected last,
+so they compile while the in-process sweeps run.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import ROOT, VEHICLE
+from test_cli import assert_refused, run_cli
+
+import tdyn
+from tdyn import sweep
+from tdyn.params import ParamError
+
+SPEED = tdyn.load_vehicle(VEHICLE, [("driveline.drive", "speed")])
+# Steady circles over CoG x steering mode x radius: 3 x 2 x 2 = 12 points, chunks of 8 (the last one
+# padded) on one device, 4 per device on two.
+TURNS = ["--steady", "--drive", "speed", "--grid", "body.cog_x_m=1.0:2.0:3", "--grid", "steer.mode=fws,4ws",
+         "--grid", "steer.radius_m=4.7,8.8"]
+
+
+def read_table(path):
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {k: np.array([r[k] for r in rows]) for k in rows[0]}
+
+
+def numbers(table, key):
+    return table[key].astype(float)
+
+
+@pytest.fixture(scope="module")
+def device_runs(tmp_path_factory):
+    """The TURNS sweep through `python -m tdyn` with one and with two host devices, started at once."""
+    base = tmp_path_factory.mktemp("devices")
+    procs = {}
+    for n in (1, 2):
+        env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}",
+               "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+        procs[n] = subprocess.Popen([sys.executable, "-m", "tdyn", "sweep", str(VEHICLE), *TURNS, "--chunk", "8",
+                                     "--out", str(base / f"d{n}")], env=env, cwd=ROOT, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+    yield procs, base
+    for p in procs.values():
+        p.kill() if p.poll() is None else None
+
+
+def collect(device_runs):
+    procs, base = device_runs
+    out = {}
+    for n, p in procs.items():
+        stdout, stderr = p.communicate(timeout=600)
+        assert p.returncode == 0, stderr
+        out[n] = (base / f"d{n}", stdout, stderr)
+    return out
+
+
+# --- grids and refusals (no compile) -----------------------------------------------------------------
+
+
+def test_parse_range_list_and_choices():
+    assert sweep.parse_grid("body.cog_x_m=1.0:2.0:3").values == (1.0, 1.5, 2.0)
+    assert sweep.parse_grid("steer.radius_m=4.7,6.6,8.8").values == (4.7, 6.6, 8.8)
+    assert sweep.parse_grid("steer.mode=fws,4ws").values == ("fws", "4ws")
+    assert sweep.parse_grid("driveline.axle_diff=nospin,locked").values == ("nospin", "locked")
+    assert sweep.parse_grid("ground.K_m=0.02").values == (0.02,)
+    grid = sweep.points([sweep.parse_grid("body.cog_x_m=1,2"), sweep.parse_grid("steer.mode=fws,4ws")])
+    assert grid["body.cog_x_m"].tolist() == [1.0, 1.0, 2.0, 2.0]  # the first axis varies slowest
+    assert grid["steer.mode"].tolist() == ["fws", "4ws", "fws", "4ws"]
+
+
+@pytest.mark.parametrize("args, texts", [
+    (["--grid", "body.cog_x_m=0:2:3"], ["body.cog_x_m=0", "(0, 10) m"]),
+    (["--grid", "body.cog_x_m=1.0:3.0:3"], ["body.cog_x_m = 3", "outside the wheelbase (0, 2.8) m"]),
+    (["--grid", "body.wheelbase_m=2.5,3.0", "--grid", "body.cog_x_m=2.6"], ["body.wheelbase_m=2.5", "outside the wheelbase"]),
+    (["--grid", "tire.k_z_N_per_m=-1,1e6"], ["tire.k_z_N_per_m=-1", "(10000, 1e+08] N/m"]),
+    (["--grid", "body.cogx_m=1"], ["unknown field", "cog_x_m"]),
+    (["--grid", "steer.mode=6ws", "--grid", "steer.radius_m=6.6"], ["steer.mode=6ws", "fws, 4ws"]),
+    (["--grid", "steer.curve=1"], ["unknown scenario field", "steer.radius_m"]),
+    (["--grid", "body.cog_x_m=1:2"], ["start:stop:n"]),
+    (["--grid", "body.cog_x_m=1:2:0"], ["n = 0"]),
+    (["--grid", "body.cog_x_m=a,b"], ["numbers", "(0, 10) m"]),
+    (["--grid", "body.cog_x_m"], ["FIELD=start:stop:n"]),
+    (["--grid", "body.cog_x_m=1,2", "--grid", "body.cog_x_m=1.5"], ["given twice"]),
+    (["--protocol", "fws", "--grid", "steer.radius_m=1.5"], ["steer.radius_m=1.5", "too tight", "1.9"]),
+    (["--grid", "steer.radius_m=6.6"], ["--protocol fws|4ws"]),
+    (["--protocol", "4ws", "--grid", "body.cog_x_m=1.2"], ["steer.radius_m"]),
+    (["--protocol", "fws", "--grid", "steer.mode=fws,4ws", "--grid", "steer.radius_m=6.6"], ["both set"]),
+    (["--grid", "sim.dt_s=0.002,0.004"], ["sim.dt_s", "--set sim.dt_s"]),
+    (["--protocol", "fws", "--grid", "steer.radius_m=6.6", "--grid", "scenario.grade_pct=5"], ["steering cycle"]),
+    (["--grid", "hydraulics.motor_shift_down_Pa=5e6,1.2e7"], ["motor_shift_down_Pa = 1.2e+07", "chatters"]),
+    (["--grid", "scenario.pedal=1.5"], ["scenario.pedal=1.5", "[0, 1]"]),
+    (["--steady", "--grid", "body.cog_x_m=1.2", "--outputs", "torque"], ["--outputs torque", "front_axle_torque_Nm"]),
+    (["--grid", "body.cog_x_m=1.2", "--distance-m", "10", "--protocol", "fws", "--grid", "steer.radius_m=6"],
+     ["--distance-m"]),
+    (["--steady", "--drive", "torque", "--grid", "body.cog_x_m=1.2"], ["fixes the speed"]),
+])
+def test_bad_grid_exits_2_with_one_line_and_writes_nothing(args, texts, tmp_path):
+    out = tmp_path / "out"
+    rc, stdout, stderr = run_cli(["sweep", str(VEHICLE), *args, "--out", str(out)])
+    line = assert_refused(rc, stdout, stderr, out)
+    for t in texts:
+        assert t in line, line
+
+
+def test_library_refuses_with_param_error():
+    with pytest.raises(ParamError, match="outside the valid range"):
+        sweep.axis("ground.phi_deg", [30.0, 61.0])
+    with pytest.raises(ParamError, match="--grad needs a numeric"):
+        sweep.run(SPEED, [sweep.axis("driveline.axle_diff", ["nospin"])], grad=True)
+
+
+# --- one table, whatever the devices and chunks ------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def turns_in_process(device_runs, tmp_path_factory):
+    """The TURNS sweep in this process (one device) in chunks of 5: 5 + 5 + 2 padded to 5."""
+    out = tmp_path_factory.mktemp("turns") / "chunk5"
+    rc, stdout, stderr = run_cli(["sweep", str(VEHICLE), *TURNS, "--chunk", "5", "--out", str(out)])
+    assert rc == 0, stderr
+    return out, stdout, stderr
+
+
+def test_two_devices_give_the_same_table_as_one_and_any_chunk_size(device_runs, turns_in_process):
+    runs = collect(device_runs)
+    one, two = runs[1][0], runs[2][0]
+    summary = {n: json.loads((runs[n][0] / "summary.json").read_text()) for n in runs}
+    assert summary[1]["devices"] == 1 and summary[2]["devices"] == 2
+    assert summary[2]["chunk"] == 8 and "2 cpu device(s)" in runs[2][2]
+    assert (one / "table.csv").read_bytes() == (two / "table.csv").read_bytes()
+    assert (one / "table.csv").read_bytes() == (turns_in_process[0] / "table.csv").read_bytes()
+
+
+def test_turn_table_physics_and_files(turns_in_process):
+    out, stdout, stderr = turns_in_process
+    t = read_table(out / "table.csv")
+    assert len(t["point"]) == 12
+    assert list(t)[:4] == ["point", "body.cog_x_m", "steer.mode", "steer.radius_m"]
+    assert np.all(numbers(t, "steady_residual") < 1e-9)
+    share = numbers(t, "front_share")
+    np.testing.assert_allclose(share, numbers(t, "front_axle_torque_Nm") / (numbers(t, "front_axle_torque_Nm")
+                                                                           + numbers(t, "rear_axle_torque_Nm")))
+    fws = (t["steer.mode"] == "fws") & (numbers(t, "steer.radius_m") == 4.7)
+    ws4 = (t["steer.mode"] == "4ws") & (numbers(t, "steer.radius_m") == 4.7)
+    assert np.all(numbers(t, "front_axle_torque_Nm")[fws] < 0)  # DESIGN 1: the front axle is dragged in FWS
+    assert np.all(numbers(t, "rear_axle_torque_Nm")[ws4] > 0)
+    for f in ("front_axle_torque_Nm", "rear_axle_torque_Nm", "front_share", "windup_power_W"):
+        assert (out / f"{f}.png").stat().st_size > 10_000
+    assert "12 design points" in stdout and "points/s" in stdout
+    assert "12/12 points" in stderr
+
+
+# --- sensitivities ---------------------------------------------------------------------------------
+
+
+def test_grad_columns_match_finite_differences_of_the_sweep(tmp_path):
+    """d(output)/d(field) at the centre of a 3 x 3 x 3 grid against central differences of the same table."""
+    x, h_x, k, h_k, R, h_R = 1.4, 1e-4, 0.9e6, 50.0, 6.6, 1e-4
+    out = tmp_path / "grad"
+    rc, stdout, stderr = run_cli(["sweep", str(VEHICLE), "--steady", "--drive", "speed", "--protocol", "fws", "--grad",
+                                  "--grid", f"body.cog_x_m={x - h_x},{x},{x + h_x}",
+                                  "--grid", f"tire.k_z_N_per_m={k - h_k},{k},{k + h_k}",
+                                  "--grid", f"steer.radius_m={R - h_R},{R},{R + h_R}", "--out", str(out)])
+    assert rc == 0, stderr
+    t = read_table(out / "table.csv")
+    cols = {"body.cog_x_m": (x, h_x), "tire.k_z_N_per_m": (k, h_k), "steer.radius_m": (R, h_R)}
+    at = lambda **off: np.flatnonzero(np.all([numbers(t, f) == c + off.get(f.split(".")[1], 0) * h
+                                              for f, (c, h) in cols.items()], axis=0))[0]
+    centre = at()
+    for output in ("front_axle_torque_Nm", "rear_axle_torque_Nm", "front_share", "windup_power_W", "yaw_rate_rad_s"):
+        for field, (_, h) in cols.items():
+            key = field.split(".")[1]
+            fd = (numbers(t, output)[at(**{key: 1})] - numbers(t, output)[at(**{key: -1})]) / (2 * h)
+            d = numbers(t, sweep.grad_column(output, field))[centre]
+            assert d == pytest.approx(fd, rel=2e-4, abs=1e-9 * max(1.0, abs(numbers(t, output)[centre]) / h)), \
+                (output, field)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["sensitivity"]["front_share"][0]["field"] in cols
+    assert "moves most with" in stdout
+
+
+# --- rollouts ----------------------------------------------------------------------------------------
+
+
+def test_straight_rollout_sweep_drifts_with_lateral_cog(tmp_path):
+    """DESIGN 1: zero drift at LaR 5:5, growing with the offset and changing side with it."""
+    params = SPEED
+    res = sweep.run(params, [sweep.axis("body.cog_y_m", [-0.3, 0.0, 0.3])], steady=False, duration_s=12.0,
+                    distance_m=15.0, chunk=2)
+    dev, path = res.columns["lateral_deviation_m"], res.columns["path_m"]
+    assert np.all(path > 15.0)
+    assert abs(dev[1]) < 0.02 * max(abs(dev[0]), abs(dev[2]))
+    assert np.sign(dev[0]) == -np.sign(dev[2]) and abs(dev[0]) > 0.01
+    assert res.chunk == 2 and res.n == 3
+    # The end of the sweep's rollout is the end of a plain rollout of the same point.
+    u = tdyn.scenario.straight(12.0, float(params.sim.dt_s), 3.0, pedal=0.4)
+    p = tdyn.set_field(params, "body.cog_y_m", 0.3)
+    _, out = tdyn.rollout(p, tdyn.initial_state(p, jax_first(u)), u)
+    assert res.columns["front_axle_torque_Nm"][2] == pytest.approx(float(out["front_axle_torque_Nm"][-1]), rel=1e-9)
+    y = np.asarray(out["ref_y_m"])
+    assert res.columns["lateral_deviation_m"][2] == pytest.approx(
+        sweep.path_deviation(np.asarray(out["ref_x_m"]), y, 15.0)[0], rel=1e-6)
+
+
+def jax_first(u):
+    import jax
+
+    return jax.tree.map(lambda a: a[0], u)
