@@ -259,7 +259,7 @@ scenario.motor_torque_Nm (0). FIELD=start:stop:n is n evenly spaced values, ends
 a list; FIELD=v one value. Every value is checked against the field's range, and the vehicle at
 every corner of the grid.
 
-The points are evaluated in chunks (--chunk, a multiple of the device count) by vmap, sharded over
+The points are evaluated in chunks (--chunk, a multiple of 8 x the device count) by vmap, sharded over
 every device: the CPU cores (exposed as JAX devices) or the GPUs.
 
 outputs in DIR: table.csv (one row per design point: the grid values, the outputs, with --grad the
@@ -324,10 +324,12 @@ PLOTTED = ("front_axle_torque_Nm", "rear_axle_torque_Nm", "front_share", "windup
 
 
 def _failed_points(result) -> int:
+    from tdyn import sweep
+
     vals = np.stack([result.columns[k] for k in result.outputs], axis=1)
     bad = ~np.all(np.isfinite(vals), axis=1)
     if "steady_residual" in result.columns:
-        bad |= ~(result.columns["steady_residual"] < 1e-6)
+        bad |= ~(result.columns["steady_residual"] < sweep.CONVERGED)
     return int(np.sum(bad))
 
 
@@ -541,7 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "derivatives through steady states)")
     sw.add_argument("--chunk", type=_count("--chunk"), metavar="N",
                     help="design points per compiled call (default 2048 steady, 256 rollouts; rounded up to a "
-                         "multiple of the device count)")
+                         "multiple of 8 x the device count)")
     sw.add_argument("--drive", choices=["speed", "torque", "hydrostatic"],
                     help="drive source (default: the file's driveline.drive)")
     sw.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",

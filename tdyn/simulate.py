@@ -20,7 +20,6 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from tdyn.params import VehicleParams
@@ -102,14 +101,24 @@ def batch_rollout(params: VehicleParams, state0: State, inputs: Inputs, in_axes=
     return _batched(tuple(in_axes))(params, state0, inputs)
 
 
+def path_deviation(x, y, distance_m=None):
+    """(lateral deviation [m], path length [m]) of the reference point's path x, y [N] (traced or
+    concrete): the sideways drift y(s = distance_m) - y(0) along the path length s, or at the end of
+    the path when distance_m is None; NaN when the path is shorter than distance_m (DESIGN 3.6)."""
+    s = jnp.concatenate([jnp.zeros(1, x.dtype), jnp.cumsum(jnp.hypot(jnp.diff(x), jnp.diff(y)))])
+    if distance_m is None:
+        return y[-1] - y[0], s[-1]
+    dev = jnp.interp(distance_m, s, y) - y[0]
+    return jnp.where(s[-1] >= distance_m, dev, jnp.nan), s[-1]
+
+
 def lateral_deviation(outputs: dict, distance_m: float) -> float:
     """Sideways drift [m] of the reference point (rear-axle centre) once it has covered distance_m of
     path, from a straight-command rollout's logged ref_x_m, ref_y_m (DESIGN 3.6). Concrete values."""
-    x, y = np.asarray(outputs["ref_x_m"]), np.asarray(outputs["ref_y_m"])
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
-    if s[-1] < distance_m:
-        raise ValueError(f"the run covered {s[-1]:.1f} m, less than the {distance_m:g} m asked for")
-    return float(np.interp(distance_m, s, y) - y[0])
+    dev, s = path_deviation(jnp.asarray(outputs["ref_x_m"]), jnp.asarray(outputs["ref_y_m"]), distance_m)
+    if float(s) < distance_m:
+        raise ValueError(f"the run covered {float(s):.1f} m, less than the {distance_m:g} m asked for")
+    return float(dev)
 
 
 def final_values(outputs: dict, window: int = 1) -> dict:

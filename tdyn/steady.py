@@ -58,6 +58,16 @@ def newton(f, z0, iterations=NEWTON_ITERATIONS):
     return jax.lax.fori_loop(0, iterations, body, z0)
 
 
+def _tangent_solve(g, y):
+    """Solve the linear system g(x) = y of the implicit-function theorem, (df/dz) x = y. By the same
+    unrolled elimination as the Newton steps (simulate.solve_dense): under vmap it vectorises, and its
+    bits do not depend on the batch size (batched LAPACK calls' did, in the last bit). A
+    custom_linear_solve, so reverse mode transposes it as the solve with the transposed matrix."""
+    J = jax.jacfwd(g)(jnp.zeros_like(y))
+    return jax.lax.custom_linear_solve(g, y, solve=lambda _, b: solve_dense(J, b),
+                                       transpose_solve=lambda _, b: solve_dense(J.T, b))
+
+
 def _steady(params: VehicleParams, inputs: Inputs):
     src = drive_source(params)
     if src.steady_guess is None:
@@ -79,7 +89,7 @@ def _steady(params: VehicleParams, inputs: Inputs):
     guess = State(pose=guess.pose, dyn=dataclasses.replace(guess.dyn, body=body, drive=drive_states))
     z0, unravel = ravel_pytree(guess.dyn)
     f = _rates(params, guess.pose, unravel, inputs)
-    tangent = lambda g, y: jnp.linalg.solve(jax.jacfwd(g)(y), y)
+    tangent = _tangent_solve
     z = jax.lax.custom_root(f, z0, lambda fun, x0: newton(fun, x0), tangent)
     state = State(pose=guess.pose, dyn=unravel(z))
     _, rates, outputs = derivative(params, state, inputs)

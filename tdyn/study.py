@@ -2,7 +2,7 @@
 
 Every operating point of the study is a steady state (straight runs, steady circles, the weight
 block), solved in one vmapped batch per driveline variant; the lateral drift per 100 m comes from one
-batched rollout per variant. Published numbers come from the data/paper2019 dataset. Runs use the
+rollout sweep (tdyn.sweep) per variant. Published numbers come from the data/paper2019 dataset. Runs use the
 prescribed-speed drive at the seed study's carrier speed (3 rad/s, about 1.6 m/s): in a steady state
 the axle torques do not depend on which source holds the speed. Turning radii are those of the
 reference point (rear-axle centre for FWS, mid-wheelbase for 4WS).
@@ -20,9 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tdyn import files, scenario, simulate, steady, steering
+from tdyn import files, scenario, steady, steering, sweep
 from tdyn.params import VehicleParams, get_field, set_field
-from tdyn.vehicle import initial_state
 
 LOR = (3, 4, 5, 6, 7)  # a of a:b = x_g : (L - x_g), in tenths
 LAR = (3, 4, 5, 6, 7)  # a of a:b = (t/2 - y_g) : (t/2 + y_g), in tenths
@@ -96,17 +95,18 @@ def _batch(params: VehicleParams, rows):
 
 
 def lar_drift(params: VehicleParams) -> np.ndarray:
-    """Lateral deviation [m] of the rear-axle centre over 100 m of a straight command, for each LaR."""
+    """Lateral deviation [m] of the rear-axle centre over 100 m of a straight command, for each LaR: a
+    straight rollout sweep over body.cog_y_m (tdyn.sweep)."""
     t = float(params.body.track_m)
-    dt = float(params.sim.dt_s)
     duration = 1.15 * DISTANCE_M / (CARRIER_SPEED * float(params.tire.r0_m - 0.04)) + 5.0
-    inputs = scenario.straight(duration, dt, CARRIER_SPEED)
-    state0 = initial_state(params, jax.tree.map(lambda a: a[0], inputs))
-    batch = jax.tree.map(lambda a: jnp.broadcast_to(a, (len(LAR),) + a.shape), params)
-    batch = set_field(batch, "body.cog_y_m", np.array([t * (0.5 - a / 10) for a in LAR]))
-    _, out = simulate.batch_rollout(batch, state0, inputs, in_axes=(0, None, None))
-    out = jax.device_get({k: out[k] for k in ("ref_x_m", "ref_y_m")})
-    return np.array([simulate.lateral_deviation({k: v[i] for k, v in out.items()}, DISTANCE_M) for i in range(len(LAR))])
+    axes = [sweep.axis("body.cog_y_m", [t * (0.5 - a / 10) for a in LAR]),
+            sweep.axis("scenario.carrier_speed_rad_s", [CARRIER_SPEED])]
+    res = sweep.run(params, axes, steady=False, duration_s=duration, distance_m=DISTANCE_M,
+                    outputs=("lateral_deviation_m", "path_m"))
+    dev = res.columns["lateral_deviation_m"]
+    if not np.all(np.isfinite(dev)):
+        raise RuntimeError(f"a LaR run covered less than {DISTANCE_M:g} m (paths {res.columns['path_m']} m)")
+    return dev
 
 
 def evaluate(params: VehicleParams) -> dict[str, dict[str, float]]:

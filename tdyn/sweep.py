@@ -22,8 +22,8 @@ function sets the fields (`set_field`), builds the inputs and returns the chosen
 With `grad`, `jax.jacfwd` of the point function adds d(output)/d(field) for every numeric field: forward
 mode through the rollout, implicit-function derivatives through the steady state (custom_root).
 
-Points are evaluated in chunks of a fixed size (a multiple of the device count; the last chunk padded
-with copies of the last point and the padding dropped), so there is one compile per chunk shape and
+Points are evaluated in chunks of a fixed size (a multiple of LANES x the device count; the last chunk
+padded with copies of the last point and the padding dropped), so there is one compile per chunk shape and
 memory stays bounded by the chunk. The batch axis of each chunk is sharded over a mesh of the devices
 (`jax.sharding`), and each device evaluates its shard with the same single-device program, so the table
 does not depend on the device count or the chunk size: each point's arithmetic is independent of the
@@ -50,7 +50,7 @@ import numpy as np
 from tdyn import scenario, simulate, steering
 from tdyn.steady import steady_state
 from tdyn.params import CHOICES, SCHEMA, SECTIONS, ParamError, Spec, VehicleParams, set_field, to_dict, validate
-from tdyn.vehicle import derivative, initial_state
+from tdyn.vehicle import derivative, drive_source, initial_state
 
 # Scenario fields a grid may name besides the vehicle's (defaults: the CLI's `tdyn simulate`).
 SCENARIO: dict[str, Spec] = {
@@ -68,6 +68,10 @@ DEFAULT_OUTPUTS = ("front_axle_torque_Nm", "rear_axle_torque_Nm", "front_share",
 STRAIGHT_OUTPUTS = ("lateral_deviation_m", "path_m")
 DEFAULT_CHUNK = {"steady": 2048, "rollout": 256}
 CONVERGED = 1e-6  # steady_residual of a converged steady state
+# Points per device in a chunk come in multiples of LANES, the widest SIMD vector of doubles (AVX-512):
+# XLA's CPU code then treats every point alike (no scalar remainder loop), so a point's bits do not
+# depend on the chunk size. Measured: shards of 3, 5 and 8 points gave last-bit differences.
+LANES = 8
 
 
 @dataclass(frozen=True)
@@ -223,17 +227,6 @@ def _derived(out: dict) -> dict:
     return {**out, "front_share": jnp.where(ok, f / jnp.where(ok, total, 1.0), jnp.nan)}
 
 
-def path_deviation(x, y, distance_m=None):
-    """(lateral deviation [m], path length [m]) of a path x, y [N] (traced or concrete): the sideways
-    drift y(s = distance_m) - y(0) of the reference point along its path s, or at the end of the path
-    when distance_m is None; NaN when the path is shorter than distance_m."""
-    s = jnp.concatenate([jnp.zeros(1, x.dtype), jnp.cumsum(jnp.hypot(jnp.diff(x), jnp.diff(y)))])
-    if distance_m is None:
-        return y[-1] - y[0], s[-1]
-    dev = jnp.interp(distance_m, s, y) - y[0]
-    return jnp.where(s[-1] >= distance_m, dev, jnp.nan), s[-1]
-
-
 def _values(plan: Plan, base: VehicleParams, template, x, four_ws):
     """The chosen outputs [K] of one design point x [F] (the point function)."""
     p = base
@@ -257,7 +250,7 @@ def _values(plan: Plan, base: VehicleParams, template, x, four_ws):
     (_, last), (ref_x, ref_y) = jax.lax.scan(body, (state0, zeros), template)
     out = _derived(last)
     if plan.kind == "straight":
-        out["lateral_deviation_m"], out["path_m"] = path_deviation(ref_x, ref_y, plan.distance_m)
+        out["lateral_deviation_m"], out["path_m"] = simulate.path_deviation(ref_x, ref_y, plan.distance_m)
     return jnp.stack([out[k] for k in plan.outputs])
 
 
@@ -449,8 +442,8 @@ def run(params: VehicleParams, axes: list[Axis], steady: bool = True, protocol: 
     - outputs: scalar output channels (default DEFAULT_OUTPUTS, plus STRAIGHT_OUTPUTS for straight
       rollouts, plus steady_residual for steady sweeps).
     - grad: add d(output)/d(field) columns for every numeric axis (forward mode).
-    - chunk: points per compiled call (default 2048 steady, 256 rollout; rounded up to a multiple of the
-      device count, and no larger than the grid).
+    - chunk: points per compiled call (default 2048 steady, 256 rollout; no larger than the grid, rounded
+      up to a multiple of LANES x the device count).
     - devices: the devices to shard over (default: every device, jax.devices()).
     - progress: a callable(done points), e.g. Progress(n).
     Returns a Result; raises ParamError for a grid that does not fit the vehicle or the kind.
@@ -484,13 +477,23 @@ def run(params: VehicleParams, axes: list[Axis], steady: bool = True, protocol: 
     devices = list(devices if devices is not None else jax.devices())
     D = len(devices)
     size = chunk or DEFAULT_CHUNK["steady" if kind == "steady" else "rollout"]
-    size = max(D, -(-min(size, n) // D) * D)
+    size = -(-min(size, n) // (LANES * D)) * LANES * D
     mesh = _mesh(devices)
     from jax.sharding import NamedSharding, PartitionSpec
 
     batch = NamedSharding(mesh, PartitionSpec("batch"))
     dt = float(params.sim.dt_s)
     tmpl = scenario.constant() if kind == "steady" else template(kind, dt, duration_s)
+    groups = []
+    for static_values, rows in _groups(statics, grid, n):
+        base = params
+        for a, v in zip(statics, static_values):
+            section, key = a.name.split(".")
+            base = dataclasses.replace(base, **{section: dataclasses.replace(getattr(base, section), **{key: v})})
+        if kind == "steady" and drive_source(base).steady_guess is None:
+            raise ParamError(f"--steady: a steady state needs a drive that fixes the speed (speed, hydrostatic); "
+                             f"driveline.drive = {base.driveline.drive!r} does not")
+        groups.append((base, rows))
     if progress:
         progress(0)
     local = [d for d in mesh.devices.flat if d.process_index == jax.process_index()]
@@ -498,18 +501,10 @@ def run(params: VehicleParams, axes: list[Axis], steady: bool = True, protocol: 
 
     values = np.full((n, len(outputs)), np.nan)
     sens = np.full((n, len(outputs), X.shape[1]), np.nan) if grad else None
-    groups = _groups(statics, grid, n)
     done, compiles = 0, 0
-    for static_values, rows in groups:
-        base = params
-        for a, v in zip(statics, static_values):
-            section, key = a.name.split(".")
-            base = dataclasses.replace(base, **{section: dataclasses.replace(getattr(base, section), **{key: v})})
+    for base, rows in groups:
         base_on = {d: jax.device_put(base, d) for d in local}
-        try:
-            compiled = _executables(plan, base_on, tmpl_on, size // D, X.shape[1])
-        except ValueError as err:  # a steady state of a drive that does not fix the speed
-            raise ParamError(f"--steady: {err}") from None
+        compiled = _executables(plan, base_on, tmpl_on, size // D, X.shape[1])
         compiles += 1
         pending = None
         for start in range(0, rows.size, size):

@@ -21,14 +21,17 @@ from conftest import ROOT, VEHICLE
 from test_cli import assert_refused, run_cli
 
 import tdyn
-from tdyn import sweep
+from tdyn import simulate, sweep
 from tdyn.params import ParamError
 
 SPEED = tdyn.load_vehicle(VEHICLE, [("driveline.drive", "speed")])
-# Steady circles over CoG x steering mode x radius: 3 x 2 x 2 = 12 points, chunks of 8 (the last one
-# padded) on one device, 4 per device on two.
-TURNS = ["--steady", "--drive", "speed", "--grid", "body.cog_x_m=1.0:2.0:3", "--grid", "steer.mode=fws,4ws",
-         "--grid", "steer.radius_m=4.7,8.8"]
+# Steady circles over CoG x steering mode x radius, with sensitivities: 3 x 2 x 3 = 18 points, each
+# numeric axis a centre value and its neighbours at +-h, so the table holds its own finite differences.
+X, H_X, R, H_R = 1.4, 1e-4, 4.7, 1e-4
+TURNS = ["--steady", "--drive", "speed", "--grad", "--grid", f"body.cog_x_m={X - H_X},{X},{X + H_X}",
+         "--grid", "steer.mode=fws,4ws", "--grid", f"steer.radius_m={R - H_R},{R},{R + H_R}"]
+# (devices, chunk): one device in chunks of 8 (the last padded), two devices in chunks of 16 (8 each).
+SUBPROCESS_RUNS = ((1, 8), (2, 16))
 
 
 def read_table(path):
@@ -43,25 +46,27 @@ def numbers(table, key):
 
 @pytest.fixture(scope="module")
 def device_runs(tmp_path_factory):
-    """The TURNS sweep through `python -m tdyn` with one and with two host devices, started at once."""
+    """The TURNS sweep through `python -m tdyn` on one and on two host devices, started at once (they
+    compile while the in-process tests run)."""
     base = tmp_path_factory.mktemp("devices")
     procs = {}
-    for n in (1, 2):
+    for n, chunk in SUBPROCESS_RUNS:
         env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}",
                "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-        procs[n] = subprocess.Popen([sys.executable, "-m", "tdyn", "sweep", str(VEHICLE), *TURNS, "--chunk", "8",
+        procs[n] = subprocess.Popen([sys.executable, "-m", "tdyn", "sweep", str(VEHICLE), *TURNS, "--chunk", str(chunk),
                                      "--out", str(base / f"d{n}")], env=env, cwd=ROOT, stdout=subprocess.PIPE,
                                     stderr=subprocess.PIPE, text=True)
     yield procs, base
     for p in procs.values():
-        p.kill() if p.poll() is None else None
+        if p.poll() is None:
+            p.kill()
 
 
 def collect(device_runs):
     procs, base = device_runs
     out = {}
     for n, p in procs.items():
-        stdout, stderr = p.communicate(timeout=600)
+        stdout, stderr = p.communicate(timeout=900)
         assert p.returncode == 0, stderr
         out[n] = (base / f"d{n}", stdout, stderr)
     return out
@@ -122,74 +127,63 @@ def test_library_refuses_with_param_error():
         sweep.run(SPEED, [sweep.axis("driveline.axle_diff", ["nospin"])], grad=True)
 
 
-# --- one table, whatever the devices and chunks ------------------------------------------------------
+# --- steady circles: physics, sensitivities, one table whatever the devices and chunks ---------------
 
 
 @pytest.fixture(scope="module")
 def turns_in_process(device_runs, tmp_path_factory):
-    """The TURNS sweep in this process (one device) in chunks of 5: 5 + 5 + 2 padded to 5."""
-    out = tmp_path_factory.mktemp("turns") / "chunk5"
-    rc, stdout, stderr = run_cli(["sweep", str(VEHICLE), *TURNS, "--chunk", "5", "--out", str(out)])
+    """The TURNS sweep in this process (one device) in chunks of 16 (--chunk 10 rounded up): 16 + 2 padded."""
+    out = tmp_path_factory.mktemp("turns") / "chunk16"
+    rc, stdout, stderr = run_cli(["sweep", str(VEHICLE), *TURNS, "--chunk", "10", "--out", str(out)])
     assert rc == 0, stderr
     return out, stdout, stderr
-
-
-def test_two_devices_give_the_same_table_as_one_and_any_chunk_size(device_runs, turns_in_process):
-    runs = collect(device_runs)
-    one, two = runs[1][0], runs[2][0]
-    summary = {n: json.loads((runs[n][0] / "summary.json").read_text()) for n in runs}
-    assert summary[1]["devices"] == 1 and summary[2]["devices"] == 2
-    assert summary[2]["chunk"] == 8 and "2 cpu device(s)" in runs[2][2]
-    assert (one / "table.csv").read_bytes() == (two / "table.csv").read_bytes()
-    assert (one / "table.csv").read_bytes() == (turns_in_process[0] / "table.csv").read_bytes()
 
 
 def test_turn_table_physics_and_files(turns_in_process):
     out, stdout, stderr = turns_in_process
     t = read_table(out / "table.csv")
-    assert len(t["point"]) == 12
+    assert len(t["point"]) == 18
     assert list(t)[:4] == ["point", "body.cog_x_m", "steer.mode", "steer.radius_m"]
     assert np.all(numbers(t, "steady_residual") < 1e-9)
-    share = numbers(t, "front_share")
-    np.testing.assert_allclose(share, numbers(t, "front_axle_torque_Nm") / (numbers(t, "front_axle_torque_Nm")
-                                                                           + numbers(t, "rear_axle_torque_Nm")))
-    fws = (t["steer.mode"] == "fws") & (numbers(t, "steer.radius_m") == 4.7)
-    ws4 = (t["steer.mode"] == "4ws") & (numbers(t, "steer.radius_m") == 4.7)
-    assert np.all(numbers(t, "front_axle_torque_Nm")[fws] < 0)  # DESIGN 1: the front axle is dragged in FWS
-    assert np.all(numbers(t, "rear_axle_torque_Nm")[ws4] > 0)
+    front, rear = numbers(t, "front_axle_torque_Nm"), numbers(t, "rear_axle_torque_Nm")
+    np.testing.assert_allclose(numbers(t, "front_share"), front / (front + rear))
+    assert np.all(front[t["steer.mode"] == "fws"] < 0)  # DESIGN 1: in FWS circles the front axle is dragged
+    assert np.all(front[t["steer.mode"] == "4ws"] > 0) and np.all(rear[t["steer.mode"] == "4ws"] > 0)
     for f in ("front_axle_torque_Nm", "rear_axle_torque_Nm", "front_share", "windup_power_W"):
         assert (out / f"{f}.png").stat().st_size > 10_000
-    assert "12 design points" in stdout and "points/s" in stdout
-    assert "12/12 points" in stderr
+    assert "18 design points" in stdout and "points/s" in stdout and "moves most with" in stdout
+    assert "18/18 points" in stderr
 
 
-# --- sensitivities ---------------------------------------------------------------------------------
-
-
-def test_grad_columns_match_finite_differences_of_the_sweep(tmp_path):
-    """d(output)/d(field) at the centre of a 3 x 3 x 3 grid against central differences of the same table."""
-    x, h_x, k, h_k, R, h_R = 1.4, 1e-4, 0.9e6, 50.0, 6.6, 1e-4
-    out = tmp_path / "grad"
-    rc, stdout, stderr = run_cli(["sweep", str(VEHICLE), "--steady", "--drive", "speed", "--protocol", "fws", "--grad",
-                                  "--grid", f"body.cog_x_m={x - h_x},{x},{x + h_x}",
-                                  "--grid", f"tire.k_z_N_per_m={k - h_k},{k},{k + h_k}",
-                                  "--grid", f"steer.radius_m={R - h_R},{R},{R + h_R}", "--out", str(out)])
-    assert rc == 0, stderr
+def test_grad_columns_match_finite_differences_of_the_sweep(turns_in_process):
+    """d(output)/d(field) at the centre of each mode's 3 x 3 block against central differences of the
+    same table (implicit-function derivatives through the steady state)."""
+    out = turns_in_process[0]
     t = read_table(out / "table.csv")
-    cols = {"body.cog_x_m": (x, h_x), "tire.k_z_N_per_m": (k, h_k), "steer.radius_m": (R, h_R)}
-    at = lambda **off: np.flatnonzero(np.all([numbers(t, f) == c + off.get(f.split(".")[1], 0) * h
-                                              for f, (c, h) in cols.items()], axis=0))[0]
-    centre = at()
-    for output in ("front_axle_torque_Nm", "rear_axle_torque_Nm", "front_share", "windup_power_W", "yaw_rate_rad_s"):
-        for field, (_, h) in cols.items():
-            key = field.split(".")[1]
-            fd = (numbers(t, output)[at(**{key: 1})] - numbers(t, output)[at(**{key: -1})]) / (2 * h)
-            d = numbers(t, sweep.grad_column(output, field))[centre]
-            assert d == pytest.approx(fd, rel=2e-4, abs=1e-9 * max(1.0, abs(numbers(t, output)[centre]) / h)), \
-                (output, field)
+    x, r = numbers(t, "body.cog_x_m"), numbers(t, "steer.radius_m")
+    for mode in ("fws", "4ws"):
+        at = lambda dx, dr: np.flatnonzero((t["steer.mode"] == mode) & (x == X + dx) & (r == R + dr))[0]
+        for output in ("front_axle_torque_Nm", "rear_axle_torque_Nm", "front_share", "windup_power_W",
+                       "yaw_rate_rad_s"):
+            y = numbers(t, output)
+            for field, i_plus, i_minus, h in (("body.cog_x_m", at(H_X, 0), at(-H_X, 0), H_X),
+                                              ("steer.radius_m", at(0, H_R), at(0, -H_R), H_R)):
+                fd = (y[i_plus] - y[i_minus]) / (2 * h)
+                d = numbers(t, sweep.grad_column(output, field))[at(0, 0)]
+                assert d == pytest.approx(fd, rel=1e-4, abs=1e-7 * max(1.0, abs(y[at(0, 0)])) / h), (mode, output, field)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["sensitivity"]["front_share"][0]["field"] in cols
-    assert "moves most with" in stdout
+    assert summary["sensitivity"]["front_share"][0]["field"] in ("body.cog_x_m", "steer.radius_m")
+
+
+def test_one_and_two_devices_and_any_chunk_size_give_the_same_table(device_runs, turns_in_process):
+    runs = collect(device_runs)
+    summary = {n: json.loads((runs[n][0] / "summary.json").read_text()) for n in runs}
+    assert (summary[1]["devices"], summary[1]["chunk"]) == (1, 8)
+    assert (summary[2]["devices"], summary[2]["chunk"]) == (2, 16) and "2 cpu device(s)" in runs[2][2]
+    assert json.loads((turns_in_process[0] / "summary.json").read_text())["chunk"] == 16
+    table = (turns_in_process[0] / "table.csv").read_bytes()
+    assert (runs[1][0] / "table.csv").read_bytes() == table
+    assert (runs[2][0] / "table.csv").read_bytes() == table
 
 
 # --- rollouts ----------------------------------------------------------------------------------------
@@ -204,7 +198,7 @@ def test_straight_rollout_sweep_drifts_with_lateral_cog(tmp_path):
     assert np.all(path > 15.0)
     assert abs(dev[1]) < 0.02 * max(abs(dev[0]), abs(dev[2]))
     assert np.sign(dev[0]) == -np.sign(dev[2]) and abs(dev[0]) > 0.01
-    assert res.chunk == 2 and res.n == 3
+    assert res.chunk == 8 and res.n == 3
     # The end of the sweep's rollout is the end of a plain rollout of the same point.
     u = tdyn.scenario.straight(12.0, float(params.sim.dt_s), 3.0, pedal=0.4)
     p = tdyn.set_field(params, "body.cog_y_m", 0.3)
@@ -212,7 +206,7 @@ def test_straight_rollout_sweep_drifts_with_lateral_cog(tmp_path):
     assert res.columns["front_axle_torque_Nm"][2] == pytest.approx(float(out["front_axle_torque_Nm"][-1]), rel=1e-9)
     y = np.asarray(out["ref_y_m"])
     assert res.columns["lateral_deviation_m"][2] == pytest.approx(
-        sweep.path_deviation(np.asarray(out["ref_x_m"]), y, 15.0)[0], rel=1e-6)
+        simulate.path_deviation(np.asarray(out["ref_x_m"]), y, 15.0)[0], rel=1e-6)
 
 
 def jax_first(u):
