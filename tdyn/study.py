@@ -174,7 +174,7 @@ def figures(results: dict, pub: dict, out: Path) -> list[str]:
     from tdyn import plots
 
     plt = plots.plt
-    names = list(VARIANTS)
+    names = [n for n in VARIANTS if n in results]  # the variants evaluated, the machine first
     base = results[names[0]]
     made = []
 
