@@ -137,10 +137,10 @@ def main(argv=None) -> int:
     load0 = os.getloadavg()
     t0 = time.perf_counter()
     rows = []
-    for drive in args.drive.split(","):
+    for drive in (d for d in args.drive.split(",") if d):
         rows.append(spawn(args, "steady", args.points, drive))
         print(f"  steady {drive}: {rows[-1]['wall_with_compile_s']:.1f} s", file=sys.stderr, flush=True)
-    for n in (int(x) for x in args.rollout_points.split(",")):
+    for n in (int(x) for x in args.rollout_points.split(",") if x):
         rows.append(spawn(args, "rollout", n, args.rollout_drive))
         print(f"  rollout {n}: {rows[-1]['wall_with_compile_s']:.1f} s", file=sys.stderr, flush=True)
     load1 = os.getloadavg()
