@@ -51,6 +51,21 @@ def solve_dense(Amat, b):
     return x
 
 
+def linearly_implicit_euler(f, z0, h):
+    """One Rosenbrock-Euler step z1 = z0 + (I - h J)^-1 h f(z0), J = df/dz by forward mode.
+
+    f: z [n] -> (rates [n], aux); h: step [s]. Returns (z1, aux at z0). Shared by the planar rollout
+    and the driveline of the 3D backend (tdyn.mjx).
+    """
+    def g(z):
+        fz, aux = f(z)
+        return fz, (fz, aux)
+
+    J, (fz, aux) = jax.jacfwd(g, has_aux=True)(z0)
+    n = z0.shape[0]
+    return z0 + solve_dense(jnp.eye(n, dtype=z0.dtype) - h * J, h * fz), aux
+
+
 def step(params: VehicleParams, state: State, inputs: Inputs):
     """One Rosenbrock-Euler step of size params.sim.dt_s. Returns (new state, outputs at the old one)."""
     h = params.sim.dt_s
@@ -58,12 +73,9 @@ def step(params: VehicleParams, state: State, inputs: Inputs):
 
     def f(z):
         _, rates, outputs = derivative(params, State(pose=state.pose, dyn=unravel(z)), inputs)
-        fz, _ = ravel_pytree(rates)
-        return fz, (fz, outputs)
+        return ravel_pytree(rates)[0], outputs
 
-    J, (fz, outputs) = jax.jacfwd(f, has_aux=True)(z0)
-    n = z0.shape[0]
-    z1 = z0 + solve_dense(jnp.eye(n, dtype=z0.dtype) - h * J, h * fz)
+    z1, outputs = linearly_implicit_euler(f, z0, h)
     dyn1 = unravel(z1)
     v_x, v_y, r = dyn1.body[0], dyn1.body[1], dyn1.body[2]
     psi1 = state.pose[2] + h * r

@@ -126,27 +126,34 @@ def _tire_forces(params: VehicleParams, c: tr.Contact, omega, vxw, vyw):
     return sx, sy, Fx, Fy
 
 
-def derivative(params: VehicleParams, state: State, inputs: Inputs):
-    """Rates of the state and the logged outputs at one instant (DESIGN 3.1-3.6).
+class Wheels(NamedTuple):
+    """What the wheels do at one instant (`wheels`): per-wheel arrays have shape [4].
 
-    Returns (pose_rate [3], Dyn of rates, outputs dict). Per-wheel outputs have shape [4].
+    Fxw, Fy: ground force on each wheel in wheel axes (thrust plus resistance, lateral) [N];
+    q_rate: d(driveline speeds)/dt; drive_rate: d(drive states)/dt; outputs: the axle and wheel
+    channels of a rollout (front_axle_torque_Nm, wheel_load_N, ...); drive_outputs: the drive's.
     """
-    b, d = params.body, params.driveline
-    v_x, v_y, r = state.dyn.body[0], state.dyn.body[1], state.dyn.body[2]
-    q = state.dyn.driveline
-    a_f = state.dyn.load
-    psi = state.pose[2]
 
-    mp = loads.mass_properties(b)
-    x_k, y_k = loads.wheel_positions(b, mp)
-    W = loads.wheel_loads(b, mp, a_f[0], a_f[1], inputs.grade_rad)
+    Fxw: jax.Array
+    Fy: jax.Array
+    q_rate: jax.Array
+    drive_rate: jax.Array
+    outputs: dict
+    drive_outputs: dict
+
+
+def wheels(params: VehicleParams, W, vxw, vyw, q, drive_states, inputs: Inputs) -> Wheels:
+    """Tires, ground, driveline and drive source for given wheel loads and wheel-centre velocities.
+
+    The part of the vehicle both backends share (the planar body here, the 3D body of tdyn.mjx):
+    W [4] wheel loads [N]; vxw, vyw [4] wheel-centre velocities in wheel axes [m/s]; q [n_q]
+    generalised driveline speeds [rad/s] (driveline.py); drive_states [n_d] (the drive source's).
+    Loaded tire (tire.py), slip and Janosi-Hanamoto shear (ground.py), no-spin lock weights and the
+    gear train (driveline.py), the drive torque at the carrier (drive source), then
+    M dq/dt = e_c T_in - A^T T_w with T_w = F_x r_l (Wong's thrust model, DESIGN 3.2).
+    """
+    d = params.driveline
     c = tr.contact(params.tire, W)
-
-    # Wheel-centre velocities: body axes, then wheel axes (steer angle delta, positive left).
-    vx_b, vy_b = v_x - r * y_k, v_y + r * x_k
-    cs, sn = jnp.cos(inputs.steer_rad), jnp.sin(inputs.steer_rad)
-    vxw, vyw = cs * vx_b + sn * vy_b, -sn * vx_b + cs * vy_b
-
     A = dl.coordinates(d)
     omega_locked = jnp.asarray(A) @ q
     sx, sy, Fx, Fy = _tire_forces(params, c, omega_locked, vxw, vyw)
@@ -160,40 +167,19 @@ def derivative(params: VehicleParams, state: State, inputs: Inputs):
         omega = omega_locked
 
     Rx = gr.resistance_force(params.ground, c, vxw, params.sim.v_eps_mps)
-    Fxw = Fx + Rx
-    Fxb, Fyb = cs * Fxw - sn * Fy, sn * Fxw + cs * Fy
-
-    g_x = -mp.m * loads.G * jnp.sin(inputs.grade_rad)
-    a_x = (jnp.sum(Fxb) + g_x) / mp.m
-    a_y = jnp.sum(Fyb) / mp.m
-    Mz = jnp.sum(x_k * Fyb - y_k * Fxb)
-    body_rate = jnp.stack([a_x + r * v_y, a_y - r * v_x, Mz / mp.I_z])
-    load_rate = (jnp.stack([a_x, a_y]) - a_f) / params.sim.load_transfer_tau_s
 
     T_w = Fx * c.r_l
     M = dl.inertias(d, params.tire, A)
     Q = jnp.asarray(A).T @ T_w
-    src = drive_source(params)
-    drv = src.carrier(params, state.dyn.drive, q[0], Q[0], M[0], inputs)
+    drv = drive_source(params).carrier(params, drive_states, q[0], Q[0], M[0], inputs)
     q_rate = (-Q).at[0].add(drv.torque) / M
 
     # Shaft torques include the inertia torque of the wheels that follow the carrier.
     T_shaft_w = T_w + lam * params.tire.wheel_inertia_kg_m2 * (jnp.asarray(A) @ q_rate)
-    front = dl.shaft_torque(d, T_shaft_w[0] + T_shaft_w[1])
-    rear = dl.shaft_torque(d, T_shaft_w[2] + T_shaft_w[3])
-
-    pose_rate = jnp.stack([v_x * jnp.cos(psi) - v_y * jnp.sin(psi), v_x * jnp.sin(psi) + v_y * jnp.cos(psi), r])
-    # Reference point: the rear-axle centre, at (x_g - L, -y_g) from the CoG in body axes.
-    rx, ry = mp.x_g - b.wheelbase_m, -mp.y_g
-    ref = (state.pose[0] + jnp.cos(psi) * rx - jnp.sin(psi) * ry, state.pose[1] + jnp.sin(psi) * rx + jnp.cos(psi) * ry)
     P_w = T_w * omega
-    rates = Dyn(body=body_rate, driveline=q_rate, load=load_rate, drive=drv.rates)
     outputs = {
-        "front_axle_torque_Nm": front,
-        "rear_axle_torque_Nm": rear,
-        "vehicle_speed_mps": v_x,
-        "lateral_speed_mps": v_y,
-        "yaw_rate_rad_s": r,
+        "front_axle_torque_Nm": dl.shaft_torque(d, T_shaft_w[0] + T_shaft_w[1]),
+        "rear_axle_torque_Nm": dl.shaft_torque(d, T_shaft_w[2] + T_shaft_w[3]),
         "carrier_speed_rad_s": q[0],
         "motor_speed_rad_s": dl.motor_speed(d, q[0]),
         "wheel_torque_Nm": T_w,
@@ -207,10 +193,55 @@ def derivative(params: VehicleParams, state: State, inputs: Inputs):
         "wheel_lock": lam,
         "rolling_radius_m": c.r_e,
         "windup_power_W": 0.5 * (jnp.sum(jnp.abs(P_w)) - jnp.abs(jnp.sum(P_w))),
+    }
+    return Wheels(Fxw=Fx + Rx, Fy=Fy, q_rate=q_rate, drive_rate=drv.rates, outputs=outputs, drive_outputs=drv.outputs)
+
+
+def derivative(params: VehicleParams, state: State, inputs: Inputs):
+    """Rates of the state and the logged outputs at one instant (DESIGN 3.1-3.6).
+
+    Returns (pose_rate [3], Dyn of rates, outputs dict). Per-wheel outputs have shape [4].
+    """
+    b = params.body
+    v_x, v_y, r = state.dyn.body[0], state.dyn.body[1], state.dyn.body[2]
+    a_f = state.dyn.load
+    psi = state.pose[2]
+
+    mp = loads.mass_properties(b)
+    x_k, y_k = loads.wheel_positions(b, mp)
+    W = loads.wheel_loads(b, mp, a_f[0], a_f[1], inputs.grade_rad)
+
+    # Wheel-centre velocities: body axes, then wheel axes (steer angle delta, positive left).
+    vx_b, vy_b = v_x - r * y_k, v_y + r * x_k
+    cs, sn = jnp.cos(inputs.steer_rad), jnp.sin(inputs.steer_rad)
+    vxw, vyw = cs * vx_b + sn * vy_b, -sn * vx_b + cs * vy_b
+
+    w = wheels(params, W, vxw, vyw, state.dyn.driveline, state.dyn.drive, inputs)
+    Fxb, Fyb = cs * w.Fxw - sn * w.Fy, sn * w.Fxw + cs * w.Fy
+
+    g_x = -mp.m * loads.G * jnp.sin(inputs.grade_rad)
+    a_x = (jnp.sum(Fxb) + g_x) / mp.m
+    a_y = jnp.sum(Fyb) / mp.m
+    Mz = jnp.sum(x_k * Fyb - y_k * Fxb)
+    body_rate = jnp.stack([a_x + r * v_y, a_y - r * v_x, Mz / mp.I_z])
+    load_rate = (jnp.stack([a_x, a_y]) - a_f) / params.sim.load_transfer_tau_s
+
+    pose_rate = jnp.stack([v_x * jnp.cos(psi) - v_y * jnp.sin(psi), v_x * jnp.sin(psi) + v_y * jnp.cos(psi), r])
+    # Reference point: the rear-axle centre, at (x_g - L, -y_g) from the CoG in body axes.
+    rx, ry = mp.x_g - b.wheelbase_m, -mp.y_g
+    ref = (state.pose[0] + jnp.cos(psi) * rx - jnp.sin(psi) * ry, state.pose[1] + jnp.sin(psi) * rx + jnp.cos(psi) * ry)
+    rates = Dyn(body=body_rate, driveline=w.q_rate, load=load_rate, drive=w.drive_rate)
+    axles = ("front_axle_torque_Nm", "rear_axle_torque_Nm")
+    outputs = {
+        **{k: w.outputs[k] for k in axles},
+        "vehicle_speed_mps": v_x,
+        "lateral_speed_mps": v_y,
+        "yaw_rate_rad_s": r,
+        **{k: v for k, v in w.outputs.items() if k not in axles},
         "ref_x_m": ref[0],
         "ref_y_m": ref[1],
         "accel_x_mps2": a_x,
         "accel_y_mps2": a_y,
-        **drv.outputs,
+        **w.drive_outputs,
     }
     return pose_rate, rates, outputs
