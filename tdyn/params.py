@@ -79,6 +79,7 @@ class TireParams:
     eta_r: Array
     c_X: Array
     wheel_inertia_kg_m2: Array
+    damping_N_s_per_m: Array
 
 
 @pytree_dataclass
@@ -234,6 +235,7 @@ SCHEMA: dict[str, dict[str, Spec]] = {
         "eta_r": Spec(1.0 / 3.0, 0.0, 1.0, lo_open=True),
         "c_X": Spec(0.85, 0.3, 1.5),
         "wheel_inertia_kg_m2": Spec(20.0, 0.01, 1e3, "kg m^2"),
+        "damping_N_s_per_m": Spec(2.0e4, 0.0, 1e7, "N s/m", doc="vertical tire damping (3D backend only)"),
     },
     "ground": {
         "c_Pa": Spec(0.0, 0.0, 1e5, "Pa"),

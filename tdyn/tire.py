@@ -58,3 +58,14 @@ def contact(tire: TireParams, W) -> Contact:
     Y = smooth.smin(smooth.safe_div(S, X), tire.section_width_m, PATCH_WIDTH_M)
     p = smooth.safe_div(W, X * Y)
     return Contact(W=W, delta=delta, r_l=r0 - delta, r_e=r0 - tire.eta_r * delta, X=X, Y=Y, p=p)
+
+
+def vertical_force(tire: TireParams, delta, delta_rate):
+    """Wheel load of the tire as a vertical spring-damper (the 3D backend, DESIGN 3.9) [N].
+
+    W = sp(k_z * delta + c_z * d(delta)/dt) with delta the deflection [m] (unloaded radius minus the
+    wheel centre's distance to the ground) and c_z the tire damping [N s/m]; the softplus of width
+    LIFT_WIDTH_N lets the wheel lift off without a kink. In a steady state delta = W / k_z, the
+    deflection `contact` uses, so both backends see one tire.
+    """
+    return smooth.softplus(tire.k_z_N_per_m * delta + tire.damping_N_s_per_m * delta_rate, LIFT_WIDTH_N)

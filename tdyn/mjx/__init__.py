@@ -1,0 +1,20 @@
+"""The 3D backend on MuJoCo MJX (DESIGN 3.9): the vehicle as a rigid multibody on rigid axles and
+tires, rolling on tdyn's terrain, with the tire, ground, driveline and hydrostatic-drive functions
+of the planar model.
+
+Adds to the planar model: roll, pitch and the tires' vertical dynamics (wheel loads from the tire
+spring-damper instead of the quasi-static load transfer of loads.py), grades as real planes and
+smooth uneven ground. Needs the optional dependencies mujoco and mujoco-mjx (`pip install
+'tdyn[mjx]'`); importing tdyn does not import this package.
+
+    from tdyn import mjx as tmjx
+    state, outputs = tmjx.rollout(params, inputs)            # same output names as tdyn.rollout
+    state, outputs = tmjx.rollout(params, inputs, tmjx.terrain.uneven())
+"""
+
+from tdyn.mjx import terrain as terrain
+from tdyn.mjx.model import mjcf as mjcf
+from tdyn.mjx.dynamics import State3D as State3D
+from tdyn.mjx.dynamics import batch_rollout as batch_rollout
+from tdyn.mjx.dynamics import initial_state as initial_state
+from tdyn.mjx.dynamics import rollout as rollout
