@@ -29,6 +29,8 @@ examples:
       --duration-s 30 --out out/cycle      the seed study's working cycle (add --direct-start for no idle)
   tdyn simulate data/ewh35/vehicle.toml --drive hydrostatic --protocol heavy-load --duration-s 40 --out out/heavy
       grade steps that shift the motor to 80 mL/r and, with the pedal floored, open the relief valve
+  tdyn simulate data/ewh35/vehicle.toml --backend mjx --road-amplitude-m 0.02 --duration-s 10 --out out/road
+      the 3D model (MuJoCo MJX: roll, pitch, tire vertical dynamics) on a 2 cm uneven test road
 
 outputs in DIR: timeseries.csv (one column per channel, units in the names), summary.json
 (front_axle_torque_Nm, rear_axle_torque_Nm, vehicle_speed_mps, per-wheel slips, loads, torques) and
@@ -105,9 +107,16 @@ def cmd_simulate(args) -> int:
                        "use --drive hydrostatic)")
     if args.distance_m is not None and args.protocol != "straight":
         raise CliError("--distance-m applies to --protocol straight")
+    if args.backend == "mjx" and args.steady:
+        raise CliError("--steady solves the planar model; the mjx backend rolls out only (drop --steady or use --backend planar)")
+    if args.backend == "mjx" and args.protocol in scenario.START_STEADY:
+        raise CliError(f"--protocol {args.protocol} starts from a planar steady state; the mjx backend starts from rest")
+    if args.backend == "planar" and args.road_amplitude_m > 0:
+        raise CliError("--road-amplitude-m needs the 3D model: add --backend mjx")
     steer = _steer_angles(args, params)
     grade = math.atan(args.grade_pct / 100.0)
-    label = f"{Path(args.vehicle).name}, {args.protocol}" + (f" R = {args.radius_m:g} m" if args.radius_m else "") + f", drive {drive}"
+    label = (f"{Path(args.vehicle).name}, {args.protocol}" + (f" R = {args.radius_m:g} m" if args.radius_m else "")
+             + f", drive {drive}" + (", 3D (mjx)" if args.backend == "mjx" else ""))
     out = Path(args.out)
     constant = scenario.constant(args.carrier_speed_rad_s, args.motor_torque_Nm, grade, steer_rad=steer,
                                  pedal=args.pedal, motor_large=0.0 if args.motor_auto else 1.0)
@@ -147,14 +156,23 @@ def cmd_simulate(args) -> int:
                                    args.pedal, grade, args.ramp_s, 0.0 if args.direct_start else args.idle_s,
                                    args.stop_s, 0.0 if args.motor_auto else 1.0)
     first = jax.tree.map(lambda a: a[0], inputs)
-    if args.protocol in scenario.START_STEADY:
-        state0 = steady.steady_state(params, first)[0]
-    else:
-        state0 = vehicle.initial_state(params, first)
     n = inputs.grade_rad.shape[0]
-    print(f"simulating {duration:g} s at dt = {dt * 1e3:g} ms ({n} steps) ...", file=sys.stderr, flush=True)
+    print(f"simulating {duration:g} s at dt = {dt * 1e3:g} ms ({n} steps, {args.backend} backend) ...", file=sys.stderr,
+          flush=True)
     t0 = time.perf_counter()
-    _, outputs = simulate.rollout(params, state0, inputs)
+    if args.backend == "mjx":
+        try:
+            from tdyn import mjx as tmjx
+        except ImportError as err:
+            raise CliError(str(err)) from None
+        road = tmjx.terrain.uneven(args.road_amplitude_m, args.road_wavelength_m) if args.road_amplitude_m > 0 else None
+        _, outputs = tmjx.rollout(params, inputs, road)
+    else:
+        if args.protocol in scenario.START_STEADY:
+            state0 = steady.steady_state(params, first)[0]
+        else:
+            state0 = vehicle.initial_state(params, first)
+        _, outputs = simulate.rollout(params, state0, inputs)
     outputs = jax.device_get(outputs)
     print(f"done in {time.perf_counter() - t0:.1f} s (compile included)", file=sys.stderr)
     bad = [k for k, v in outputs.items() if not np.all(np.isfinite(v))]
@@ -167,6 +185,7 @@ def cmd_simulate(args) -> int:
                    **files.summary_values({k: v[i] for k, v in outputs.items()})}
     else:
         summary = {"source": f"end of a {duration:g} s rollout", **files.summary_values({k: v[-1] for k, v in outputs.items()})}
+    summary["backend"] = args.backend
     if args.distance_m is not None:
         summary["lateral_deviation_m"] = simulate.lateral_deviation(outputs, args.distance_m)
         summary["distance_m"] = args.distance_m
@@ -380,6 +399,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--steady", action="store_true", help="solve the steady state instead of rolling out")
     s.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a vehicle field, e.g. --set body.cog_x_m=1.2 (repeatable)")
+    s.add_argument("--backend", choices=["planar", "mjx"], default="planar",
+                   help="planar: the planar model (default); mjx: the 3D model on MuJoCo MJX (roll, pitch, tire "
+                        "vertical dynamics, grades as planes, uneven ground; rollouts from rest only; needs "
+                        "pip install 'tdyn[mjx]')")
+    s.add_argument("--road-amplitude-m", type=_finite("--road-amplitude-m", 0.0, 0.2), default=0.0,
+                   help="mjx: amplitude of the uneven test road (tdyn.mjx.terrain.uneven) [m] (default 0: flat)")
+    s.add_argument("--road-wavelength-m", type=_positive("--road-wavelength-m"), default=3.0,
+                   help="mjx: wavelength of the uneven test road [m] (default 3)")
     s.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     s.set_defaults(func=cmd_simulate)
 
