@@ -30,6 +30,7 @@ class FitConfig:
     dt_s: float | None = None
     vehicle: Path | None = None  # default: the dataset's vehicle
     overrides: tuple = ()
+    backend: str = "planar"  # or "mjx": the 3D model (time-series datasets)
     options: optimize.Options = dataclasses.field(default_factory=optimize.Options)
 
 
@@ -61,7 +62,7 @@ def prepare(folder, config: FitConfig):
         bekker = [f.name for f in free if f.name.split(".")[1] in ("n", "k_c_N_per_m_n1", "k_phi_N_per_m_n2")]
         if bekker:
             raise parameters.FreeError(f"--free {bekker[0]}: a Bekker field, but the vehicle's ground.type is 'hard'")
-    problem = residuals.build(ds, params, free, config.offsets, config.gain, config.huber, config.dt_s)
+    problem = residuals.build(ds, params, free, config.offsets, config.gain, config.huber, config.dt_s, config.backend)
     X0 = problem.x0(parameters.multistart(free, params, config.multistart))
     return problem, X0
 

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from identify import parameters as prm
-from identify.dataset import ADDED, Dataset, Run, grid
+from identify.dataset import ADDED, Dataset, DatasetError, Run, grid
 from tdyn import scenario, simulate, steady, steering
 from tdyn.params import VehicleParams, get_field, pytree_dataclass, set_field
 from tdyn.vehicle import initial_state
@@ -78,6 +78,8 @@ class Static:
     sigma: float
     huber: float | None
     n_entries: int  # real batch entries; the batch may be padded to a multiple of the device count
+    backend: str = "planar"  # "planar" (tdyn.rollout) or "mjx" (tdyn.mjx.rollout, time series only)
+    substeps: int = 1  # MJX steps per simulation step (backend "mjx")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,8 +151,11 @@ def _entries(ds: Dataset, params: VehicleParams):
 
 
 def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True, gain: bool = False,
-          huber: float | None = None, dt_s: float | None = None) -> Problem:
-    """The batched problem of a dataset for a vehicle and a free set."""
+          huber: float | None = None, dt_s: float | None = None, backend: str = "planar") -> Problem:
+    """The batched problem of a dataset for a vehicle and a free set; backend "mjx" rolls the time
+    series out on the 3D model (tdyn.mjx) instead of the planar one."""
+    if backend == "mjx" and ds.runs[0].steady:
+        raise DatasetError(f"{ds.root}: steady runs are planar steady states; the mjx backend fits time series only")
     entries = _entries(ds, params)
     n_real = len(entries)
     devices = jax.devices()
@@ -197,7 +202,13 @@ def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True,
     inputs = jax.tree.map(lambda *a: jnp.stack(a), *inputs)
     arrays = _shard(Arrays(batch, inputs, jnp.asarray(cond_value), jnp.asarray(cond_active), jnp.asarray(data),
                            jnp.asarray(mask)), devices)
-    static = Static(tuple(free), steady_kind, ds.targets, bool(offsets), bool(gain), float(ds.sigma_Nm), huber, n_real)
+    substeps = 1
+    if backend == "mjx":
+        from tdyn.mjx import dynamics
+
+        substeps = dynamics.default_substeps(dt)
+    static = Static(tuple(free), steady_kind, ds.targets, bool(offsets), bool(gain), float(ds.sigma_Nm), huber, n_real,
+                    backend, substeps)
     return Problem(ds, params, static, arrays, tuple(e[0] for e in entries[:n_real]), t, dt)
 
 
@@ -224,7 +235,12 @@ def _model(static: Static, theta, arrays: Arrays):
         return jnp.stack([out[c] for c in static.targets])[..., None]
 
     def one(q, u):
-        _, out = simulate.rollout(q, initial_state(q, jax.tree.map(lambda a: a[0], u)), u)
+        if static.backend == "mjx":
+            from tdyn import mjx as tmjx
+
+            _, out = tmjx.rollout(q, u, substeps=static.substeps)
+        else:
+            _, out = simulate.rollout(q, initial_state(q, jax.tree.map(lambda a: a[0], u)), u)
         return jnp.stack([out[c] for c in static.targets])
 
     return jnp.swapaxes(jax.vmap(one)(p, arrays.inputs), 0, 1)

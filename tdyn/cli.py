@@ -274,7 +274,7 @@ def _fit_config(args):
     return job.FitConfig(free=tuple(args.free) if args.free else None, priors=tuple(args.prior),
                          multistart=args.multistart, offsets=not args.no_offsets, gain=args.gain,
                          huber=args.huber, dt_s=args.dt_s, vehicle=Path(args.vehicle) if args.vehicle else None,
-                         overrides=tuple(_overrides(args.set)), options=options)
+                         overrides=tuple(_overrides(args.set)), options=options, backend=args.backend)
 
 
 def _overrides(items):
@@ -444,6 +444,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--dt-s", type=_positive("--dt-s"), help="simulation grid (default: the dataset's dt_s, else the vehicle's)")
     f.add_argument("--vehicle", help="vehicle TOML to start from (default: the one dataset.toml names)")
     f.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a vehicle field")
+    f.add_argument("--backend", choices=["planar", "mjx"], default="planar",
+                   help="model of the time-series runs: planar (default) or mjx, the 3D model (slower; needs "
+                        "pip install 'tdyn[mjx]')")
     f.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.json")
     f.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     f.set_defaults(func=cmd_fit)

@@ -12,9 +12,13 @@ smooth uneven ground. Needs the optional dependencies mujoco and mujoco-mjx (`pi
     state, outputs = tmjx.rollout(params, inputs, tmjx.terrain.uneven())
 """
 
-from tdyn.mjx import terrain as terrain
-from tdyn.mjx.model import mjcf as mjcf
-from tdyn.mjx.dynamics import State3D as State3D
-from tdyn.mjx.dynamics import batch_rollout as batch_rollout
-from tdyn.mjx.dynamics import initial_state as initial_state
-from tdyn.mjx.dynamics import rollout as rollout
+from tdyn.mjx import _mujoco
+
+_mujoco.load()  # here, so a missing MuJoCo fails at import with the install line
+
+from tdyn.mjx import terrain as terrain  # noqa: E402
+from tdyn.mjx.model import mjcf as mjcf  # noqa: E402
+from tdyn.mjx.dynamics import State3D as State3D  # noqa: E402
+from tdyn.mjx.dynamics import batch_rollout as batch_rollout  # noqa: E402
+from tdyn.mjx.dynamics import initial_state as initial_state  # noqa: E402
+from tdyn.mjx.dynamics import rollout as rollout  # noqa: E402
