@@ -50,7 +50,7 @@ MAX_SUBSTEP_S = 5e-4  # explicit tire forces at standstill are stable below abou
 
 def default_substeps(dt_s: float) -> int:
     """Sub-steps per logged step so that each is at most MAX_SUBSTEP_S."""
-    return max(1, math.ceil(dt_s / MAX_SUBSTEP_S - 1e-9))
+    return max(1, math.ceil(dt_s / MAX_SUBSTEP_S - 1e-6))
 
 
 class State3D(NamedTuple):
