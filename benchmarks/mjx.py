@@ -15,7 +15,7 @@ The first call (trace + compile + run) is timed apart from the later ones (run o
 as many as fit in about 2 s, at least one), each up to block_until_ready. Throughput is scenario
 steps per second: batch * N / run time with N = duration / dt logged steps (the MJX sub-steps are
 counted once per logged step, so the two backends are compared on the same simulated time).
---quick (CPU smoke test): 0.2 s horizon, batches 1 and 64. Precision float32 unless --x64.
+--quick (for the CPU): a 0.2 s horizon. Precision float32 unless --x64.
 """
 
 from __future__ import annotations
@@ -42,13 +42,13 @@ RUN_BUDGET_S = 2.0
 
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="CPU smoke test: 0.2 s horizon, batches 1 and 64")
-    ap.add_argument("--batch", help="comma-separated batch sizes (default 1,64,1024; quick: 1,64)")
+    ap.add_argument("--quick", action="store_true", help="CPU run: 0.2 s horizon (default 2 s)")
+    ap.add_argument("--batch", help="comma-separated batch sizes (default 1,64,1024)")
     ap.add_argument("--duration-s", type=float, help="horizon [s] (default 2; quick: 0.2)")
     ap.add_argument("--x64", action="store_true", help="float64 (default float32)")
     ap.add_argument("--json", type=Path, metavar="PATH", help="also write the results as JSON")
     args = ap.parse_args(argv)
-    args.batch = [int(b) for b in (args.batch or ("1,64" if args.quick else "1,64,1024")).split(",")]
+    args.batch = [int(b) for b in (args.batch or "1,64,1024").split(",")]
     args.duration_s = args.duration_s or (0.2 if args.quick else 2.0)
     return args
 

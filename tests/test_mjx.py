@@ -188,5 +188,6 @@ def test_moving_the_added_mass_moves_the_model_cog():
         return -jnp.sum(q.body_mass * com[:, 0]) / jnp.sum(q.body_mass)
 
     mp = loads.mass_properties(p.body)
-    assert float(cog_x(2.6)) == pytest.approx(float(mp.x_g), rel=1e-9)
-    assert float(jax.grad(cog_x)(2.6)) == pytest.approx(600.0 / float(mp.m), rel=1e-9)
+    x, dx = jax.jit(jax.value_and_grad(cog_x))(2.6)
+    assert float(x) == pytest.approx(float(mp.x_g), rel=1e-9)
+    assert float(dx) == pytest.approx(600.0 / float(mp.m), rel=1e-9)

@@ -195,14 +195,16 @@ def _rollout(params: VehicleParams, inputs: Inputs, terrain, substeps: int):
     mx = mdl.parametrise(mx, layout, params, h)
     state0 = initial_state(params, jax.tree.map(lambda a: a[0], inputs), terrain)
 
+    def substep(state, u):
+        new, (d, k, w) = _substep(mx, layout, params, terrain, state, u, h)
+        return new, _outputs(params, layout, d, k, w, state.heading)
+
     @jax.checkpoint
     def sample(state, u):
-        state, (d, k, w) = _substep(mx, layout, params, terrain, state, u, h)
-        out = _outputs(params, layout, d, k, w, state.heading)
-        state, _ = jax.lax.scan(lambda c, _: (_substep(mx, layout, params, terrain, c, u, h)[0], None), state,
-                                None, length=substeps - 1)
-        yaw_rate = out["yaw_rate_rad_s"]
-        return state._replace(heading=state.heading + params.sim.dt_s * yaw_rate), out
+        # One traced copy of the sub-step; the sample logs the outputs of its first.
+        state, outs = jax.lax.scan(lambda c, _: substep(c, u), state, None, length=substeps)
+        out = jax.tree.map(lambda a: a[0], outs)
+        return state._replace(heading=state.heading + params.sim.dt_s * out["yaw_rate_rad_s"]), out
 
     return jax.lax.scan(sample, state0, inputs)
 
