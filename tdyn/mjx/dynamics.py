@@ -115,7 +115,7 @@ def _substep(mx, layout, params, terrain, state: State3D, u: Inputs, h):
     d = state.data
     d = d.replace(qpos=d.qpos.at[layout.steer_q].set(u.steer_rad),
                   qvel=d.qvel.at[layout.steer_v].set(0.0).at[layout.spin_v].set(state.omega))
-    d = mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
+    d = d_now = mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
     k = wheel_kinematics(params, terrain, layout, d, u.grade_rad)
     n_q = _n_q(params)
 
@@ -134,7 +134,7 @@ def _substep(mx, layout, params, terrain, state: State3D, u: Inputs, h):
     d = mjx.fwd_acceleration(mx, mjx.fwd_actuation(mx, d.replace(xfrc_applied=xfrc, qfrc_applied=qfrc)))
     d = mjx.euler(mx, d.replace(qacc=d.qacc_smooth))
     omega = w.outputs["wheel_speed_rad_s"]
-    return State3D(d, z1, omega, state.heading), (d, k, w)
+    return State3D(d, z1, omega, state.heading), (d_now, k, w)
 
 
 def _outputs(params, layout, d, k: Kinematics, w: vehicle.Wheels, heading):
