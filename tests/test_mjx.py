@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import tdyn
-from conftest import reference_vehicle
+from conftest import VEHICLE, reference_vehicle
 from tdyn import loads, scenario, steering
 from tdyn import mjx as tmjx
 from tdyn.mjx import dynamics, model
@@ -191,3 +191,16 @@ def test_moving_the_added_mass_moves_the_model_cog():
     x, dx = jax.jit(jax.value_and_grad(cog_x))(2.6)
     assert float(x) == pytest.approx(float(mp.x_g), rel=1e-9)
     assert float(dx) == pytest.approx(600.0 / float(mp.m), rel=1e-9)
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--backend", "mjx", "--steady"], "--steady solves the planar model"),
+    (["--backend", "mjx", "--drive", "hydrostatic", "--protocol", "heavy-load"], "starts from rest"),
+    (["--road-amplitude-m", "0.02"], "needs the 3D model"),
+])
+def test_cli_refuses_what_the_backend_cannot_do(tmp_path, extra, message):
+    from test_cli import run_cli
+
+    rc, _, err = run_cli(["simulate", str(VEHICLE), *extra, "--out", str(tmp_path / "out")])
+    assert rc == 2 and message in err
+    assert not (tmp_path / "out").exists()
