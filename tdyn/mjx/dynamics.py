@@ -231,8 +231,12 @@ def _batched(in_axes, substeps):
     return jax.jit(jax.vmap(functools.partial(_rollout, substeps=substeps), in_axes=in_axes))
 
 
-def batch_rollout(params: VehicleParams, inputs: Inputs, terrain=None, in_axes=(0, None, None), substeps: int = 4):
+def batch_rollout(params: VehicleParams, inputs: Inputs, terrain=None, in_axes=(0, None, None),
+                  substeps: int | None = None):
     """rollout vmapped over vehicles or scenarios: in_axes for (params, inputs, terrain), each 0
-    (batched along the leading axis) or None (shared). One compile per batch shape and in_axes."""
+    (batched along the leading axis) or None (shared); substeps default from the largest dt. One
+    compile per batch shape, in_axes and substeps."""
     terrain = terrain_mod.flat() if terrain is None else terrain
+    if substeps is None:
+        substeps = default_substeps(float(jnp.max(params.sim.dt_s)))
     return _batched(tuple(in_axes), substeps)(params, inputs, terrain)
