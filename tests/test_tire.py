@@ -68,3 +68,12 @@ def test_check_grads_contact(W):
         return jnp.stack(list(tr.contact(tp, W)))
 
     check_grads(f, (W, T.k_z_N_per_m, T.eta_r), order=1, modes=("fwd", "rev"), eps=1e-3 * W)
+
+
+def test_vertical_force_is_the_static_load_at_the_static_deflection_and_lifts_off():
+    """The 3D backend's spring-damper and `contact` agree in a steady state: W(W/k_z, 0) = W."""
+    W = 39000.0
+    assert float(tr.vertical_force(T, tr.deflection(T, W), 0.0)) == pytest.approx(W, rel=1e-9)
+    assert float(tr.vertical_force(T, -0.01, 0.0)) < 1e-6
+    assert float(tr.vertical_force(T, 0.04, -0.5)) < float(tr.vertical_force(T, 0.04, 0.0))
+    check_grads(lambda d, v: tr.vertical_force(T, d, v), (0.0, 0.0), order=1, modes=("fwd", "rev"))
