@@ -2,6 +2,8 @@
 
 The public surface; notebooks and the CLI use only these names. Global JAX configuration (x64) is
 left to the entry point: enable it with `jax.config.update("jax_enable_x64", True)` for fitting.
+The 3D backend is the subpackage `tdyn.mjx` (`from tdyn import mjx`), which needs the optional
+MuJoCo extra (`pip install 'tdyn[mjx]'`); importing tdyn does not import it.
 """
 
 from tdyn import scenario as scenario
