@@ -25,7 +25,8 @@ stiffness at standstill (v_t = v_eps) then needs h <~ 0.5 ms, hence the default 
 sample and recomputes the sub-steps.
 
 Outputs carry the planar rollout's names (tdyn.simulate.rollout) for the channels the 3D model has,
-plus roll_rad, pitch_rad, cog_height_m and wheel_deflection_m.
+plus roll_rad (left side up), pitch_rad (nose up), cog_height_m (world z of the CoG) and
+wheel_deflection_m [4]; x_m, y_m are the CoG's world position (the CoG starts at the origin).
 """
 
 from __future__ import annotations
