@@ -73,7 +73,7 @@ def with_x(x):
 
 def entry(x, tangent, u, terrain):
     def f(x):
-        _, out = dynamics._rollout(with_x(x), u, terrain, dynamics.default_substeps(DT))
+        _, out = tmjx.rollout(with_x(x), u, terrain, substeps=dynamics.default_substeps(DT))
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in out.values()]))
         return out["front_axle_torque_Nm"][-1], ({k: out[k] for k in CHANNELS}, finite)
 
