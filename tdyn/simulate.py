@@ -75,16 +75,30 @@ def _finish(state: State, z1, outputs, unravel, h):
     return State(pose=_advance_pose(state.pose, dyn1, h), dyn=dyn1), outputs
 
 
+def _linearise(f, z0, h):
+    """f(z0), its aux and M = I - h J, J = df/dz by forward mode; f: z [n] -> (rates [n], aux)."""
+    def g(z):
+        fz, aux = f(z)
+        return fz, (fz, aux)
+
+    J, (fz, aux) = jax.jacfwd(g, has_aux=True)(z0)
+    return fz, aux, jnp.eye(z0.shape[0], dtype=z0.dtype) - h * J
+
+
+def linearly_implicit_euler(f, z0, h):
+    """One Rosenbrock-Euler step z1 = z0 + (I - h J)^-1 h f(z0), J = df/dz by forward mode.
+
+    f: z [n] -> (rates [n], aux); h: step [s]. Returns (z1, aux at z0). The planar rollout's step
+    (with its own tangent, `step`) and the driveline of the 3D backend (tdyn.mjx) take it.
+    """
+    fz, aux, M = _linearise(f, z0, h)
+    return z0 + solve_dense(M, h * fz), aux
+
+
 def _linearised(params, state, inputs):
-    """z0, f(z0), the outputs, M = I - h J with J = df/dz by forward mode, and the unravel function."""
+    """z0, f(z0), the outputs, M = I - h J and the unravel function of the planar state."""
     z0, unravel = ravel_pytree(state.dyn)
-
-    def f(z):
-        fz, outputs = _rates(params, state.pose, z, inputs, unravel)
-        return fz, (fz, outputs)
-
-    J, (fz, outputs) = jax.jacfwd(f, has_aux=True)(z0)
-    M = jnp.eye(z0.shape[0], dtype=z0.dtype) - params.sim.dt_s * J
+    fz, outputs, M = _linearise(lambda z: _rates(params, state.pose, z, inputs, unravel), z0, params.sim.dt_s)
     return z0, fz, outputs, M, unravel
 
 
@@ -102,8 +116,10 @@ def step(params: VehicleParams, state: State, inputs: Inputs):
     where forward mode through the traced jacfwd costs n + 1 (one per state). (A tangent of dt_s
     adds M^-1 dh (f + J dz).)
     """
-    z0, fz, outputs, M, unravel = _linearised(params, state, inputs)
-    return _finish(state, z0 + solve_dense(M, params.sim.dt_s * fz), outputs, unravel, params.sim.dt_s)
+    z0, unravel = ravel_pytree(state.dyn)
+    h = params.sim.dt_s
+    z1, outputs = linearly_implicit_euler(lambda z: _rates(params, state.pose, z, inputs, unravel), z0, h)
+    return _finish(state, z1, outputs, unravel, h)
 
 
 @step.defjvp
