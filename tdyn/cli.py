@@ -259,7 +259,7 @@ scenario.motor_torque_Nm (0). FIELD=start:stop:n is n evenly spaced values, ends
 a list; FIELD=v one value. Every value is checked against the field's range, and the vehicle at
 every corner of the grid.
 
-The points are evaluated in chunks (--chunk, a multiple of 8 x the device count) by vmap, sharded over
+The points are evaluated in chunks (--chunk points per device, a multiple of 8) by vmap, sharded over
 every device: the CPU cores (exposed as JAX devices) or the GPUs.
 
 outputs in DIR: table.csv (one row per design point: the grid values, the outputs, with --grad the
@@ -542,8 +542,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="add d(output)/d(field) columns for every numeric axis (forward mode; implicit "
                          "derivatives through steady states)")
     sw.add_argument("--chunk", type=_count("--chunk"), metavar="N",
-                    help="design points per compiled call (default 2048 steady, 256 rollouts; rounded up to a "
-                         "multiple of 8 x the device count)")
+                    help="design points per device per compiled call (default 2048 steady, 256 rollouts; "
+                         "rounded up to a multiple of 8); the table is the same on any number of devices")
     sw.add_argument("--drive", choices=["speed", "torque", "hydrostatic"],
                     help="drive source (default: the file's driveline.drive)")
     sw.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",

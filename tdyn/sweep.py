@@ -22,13 +22,14 @@ function sets the fields (`set_field`), builds the inputs and returns the chosen
 With `grad`, `jax.jacfwd` of the point function adds d(output)/d(field) for every numeric field: forward
 mode through the rollout, implicit-function derivatives through the steady state (custom_root).
 
-Points are evaluated in chunks of a fixed size (a multiple of LANES x the device count; the last chunk
-padded with copies of the last point and the padding dropped), so there is one compile per chunk shape and
-memory stays bounded by the chunk. The batch axis of each chunk is sharded over a mesh of the devices
+Points are evaluated in chunks of a fixed size (`chunk` points per device, a multiple of LANES; the
+last chunk padded with copies of the last point and the padding dropped), so there is one compile per
+chunk shape and memory stays bounded by the chunk. The batch axis of each chunk is sharded over a mesh of the devices
 (`jax.sharding`), and each device evaluates its shard with the same single-device program, so the table
-does not depend on the device count or the chunk size: each point's arithmetic is independent of the
-others', and XLA's single-device program gives the same bits for any batch size, while a partitioned
-(SPMD: jit or shard_map over the mesh) program was measured to differ from it in the last bit. The
+does not depend on the device count: each point's arithmetic is independent of the others', and the
+shard size is the same on any number of devices, while a partitioned (SPMD: jit or shard_map over the
+mesh) program was measured to differ from the single-device one in the last bit. Other chunk sizes
+agree to rounding (the last bit of a derivative may differ). The
 per-device programs compile side by side. Under `jax.distributed` the mesh spans every process's
 devices; each process evaluates the shards on its own devices and gathers the full table.
 """
@@ -68,9 +69,10 @@ DEFAULT_OUTPUTS = ("front_axle_torque_Nm", "rear_axle_torque_Nm", "front_share",
 STRAIGHT_OUTPUTS = ("lateral_deviation_m", "path_m")
 DEFAULT_CHUNK = {"steady": 2048, "rollout": 256}
 CONVERGED = 1e-6  # steady_residual of a converged steady state
-# Points per device in a chunk come in multiples of LANES, the widest SIMD vector of doubles (AVX-512):
-# XLA's CPU code then treats every point alike (no scalar remainder loop), so a point's bits do not
-# depend on the chunk size. Measured: shards of 3, 5 and 8 points gave last-bit differences.
+# Points per device in a chunk come in multiples of LANES, the widest SIMD vector of doubles (AVX-512),
+# so no point falls in a scalar remainder loop. A device's share of a chunk (its shard) has the same
+# size on any number of devices, so the table's bits do not depend on the device count; other shard
+# sizes may change the last bit of a derivative (measured: 8 against 16 points).
 LANES = 8
 
 
@@ -442,8 +444,8 @@ def run(params: VehicleParams, axes: list[Axis], steady: bool = True, protocol: 
     - outputs: scalar output channels (default DEFAULT_OUTPUTS, plus STRAIGHT_OUTPUTS for straight
       rollouts, plus steady_residual for steady sweeps).
     - grad: add d(output)/d(field) columns for every numeric axis (forward mode).
-    - chunk: points per compiled call (default 2048 steady, 256 rollout; no larger than the grid, rounded
-      up to a multiple of LANES x the device count).
+    - chunk: points per device per compiled call (default 2048 steady, 256 rollout; no larger than the
+      grid, rounded up to a multiple of LANES); a chunk holds chunk x devices points.
     - devices: the devices to shard over (default: every device, jax.devices()).
     - progress: a callable(done points), e.g. Progress(n).
     Returns a Result; raises ParamError for a grid that does not fit the vehicle or the kind.
@@ -476,8 +478,9 @@ def run(params: VehicleParams, axes: list[Axis], steady: bool = True, protocol: 
     plan = Plan(kind, vehicle_names, scenario_names, outputs, turn, convention, distance_m, bool(grad))
     devices = list(devices if devices is not None else jax.devices())
     D = len(devices)
-    size = chunk or DEFAULT_CHUNK["steady" if kind == "steady" else "rollout"]
-    size = -(-min(size, n) // (LANES * D)) * LANES * D
+    per_device = chunk or DEFAULT_CHUNK["steady" if kind == "steady" else "rollout"]
+    per_device = -(-min(per_device, n) // LANES) * LANES  # the same on any number of devices
+    size = per_device * D
     mesh = _mesh(devices)
     from jax.sharding import NamedSharding, PartitionSpec
 

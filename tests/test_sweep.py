@@ -2,8 +2,8 @@
 devices and for any chunk size, sensitivities against finite differences of the sweep itself, and
 straight rollouts with their lateral deviation.
 
-Few compiles: the two-device and one-device runs are subprocesses started first and collected last,
-so they compile while the in-process sweeps run.
+Few compiles: the one-device and two-device runs (straight rollouts, cheap to compile) are subprocesses
+started first and collected last, so they compile while the in-process sweeps run.
 """
 
 from __future__ import annotations
@@ -30,8 +30,12 @@ SPEED = tdyn.load_vehicle(VEHICLE, [("driveline.drive", "speed")])
 X, H_X, R, H_R = 1.4, 1e-4, 4.7, 1e-4
 TURNS = ["--steady", "--drive", "speed", "--grad", "--grid", f"body.cog_x_m={X - H_X},{X},{X + H_X}",
          "--grid", "steer.mode=fws,4ws", "--grid", f"steer.radius_m={R - H_R},{R},{R + H_R}"]
-# (devices, chunk): one device in chunks of 8 (the last padded), two devices in chunks of 16 (8 each).
-SUBPROCESS_RUNS = ((1, 8), (2, 16))
+# Straight rollouts from rest with sensitivities, 3 x 4 = 12 points: the drift over 15 m.
+DRIFT = ["--drive", "speed", "--grad", "--duration-s", "12", "--distance-m", "15",
+         "--grid", "body.cog_y_m=-0.3,0.0,0.3", "--grid", "body.cog_x_m=1.3,1.4,1.5,1.6"]
+# (devices, chunk per device): one device in chunks of 8 (the second padded), two devices in one chunk of
+# 16 (8 each, padded); in this process one chunk of 16 on one device.
+SUBPROCESS_RUNS = ((1, 8), (2, 8))
 
 
 def read_table(path):
@@ -46,14 +50,14 @@ def numbers(table, key):
 
 @pytest.fixture(scope="module")
 def device_runs(tmp_path_factory):
-    """The TURNS sweep through `python -m tdyn` on one and on two host devices, started at once (they
+    """The DRIFT sweep through `python -m tdyn` on one and on two host devices, started at once (they
     compile while the in-process tests run)."""
     base = tmp_path_factory.mktemp("devices")
     procs = {}
     for n, chunk in SUBPROCESS_RUNS:
         env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}",
                "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-        procs[n] = subprocess.Popen([sys.executable, "-m", "tdyn", "sweep", str(VEHICLE), *TURNS, "--chunk", str(chunk),
+        procs[n] = subprocess.Popen([sys.executable, "-m", "tdyn", "sweep", str(VEHICLE), *DRIFT, "--chunk", str(chunk),
                                      "--out", str(base / f"d{n}")], env=env, cwd=ROOT, stdout=subprocess.PIPE,
                                     stderr=subprocess.PIPE, text=True)
     yield procs, base
@@ -127,7 +131,7 @@ def test_library_refuses_with_param_error():
         sweep.run(SPEED, [sweep.axis("driveline.axle_diff", ["nospin"])], grad=True)
 
 
-# --- steady circles: physics, sensitivities, one table whatever the devices and chunks ---------------
+# --- steady circles: physics and sensitivities -----------------------------------------------------
 
 
 @pytest.fixture(scope="module")
@@ -175,38 +179,48 @@ def test_grad_columns_match_finite_differences_of_the_sweep(turns_in_process):
     assert summary["sensitivity"]["front_share"][0]["field"] in ("body.cog_x_m", "steer.radius_m")
 
 
-def test_one_and_two_devices_and_any_chunk_size_give_the_same_table(device_runs, turns_in_process):
+# --- straight rollouts: drift, and one table whatever the devices and chunks ---------------------------
+
+
+@pytest.fixture(scope="module")
+def drift_in_process(device_runs, tmp_path_factory):
+    """The DRIFT sweep in this process (one device) in chunks of 16 (--chunk 10 rounded up)."""
+    out = tmp_path_factory.mktemp("drift") / "chunk16"
+    rc, stdout, stderr = run_cli(["sweep", str(VEHICLE), *DRIFT, "--chunk", "10", "--out", str(out)])
+    assert rc == 0, stderr
+    return out
+
+
+def test_one_and_two_devices_give_the_same_table_and_chunks_agree(device_runs, drift_in_process):
     runs = collect(device_runs)
     summary = {n: json.loads((runs[n][0] / "summary.json").read_text()) for n in runs}
     assert (summary[1]["devices"], summary[1]["chunk"]) == (1, 8)
     assert (summary[2]["devices"], summary[2]["chunk"]) == (2, 16) and "2 cpu device(s)" in runs[2][2]
-    assert json.loads((turns_in_process[0] / "summary.json").read_text())["chunk"] == 16
-    table = (turns_in_process[0] / "table.csv").read_bytes()
-    assert (runs[1][0] / "table.csv").read_bytes() == table
-    assert (runs[2][0] / "table.csv").read_bytes() == table
+    assert (runs[1][0] / "table.csv").read_bytes() == (runs[2][0] / "table.csv").read_bytes()
+    assert json.loads((drift_in_process / "summary.json").read_text())["chunk"] == 16
+    other, one = read_table(drift_in_process / "table.csv"), read_table(runs[1][0] / "table.csv")
+    assert list(other) == list(one) and "d(lateral_deviation_m)/d(body.cog_y_m)" in one
+    for k in list(one)[3:]:  # to rounding, on the scale of each column (wind-up power is a difference of powers)
+        scale = np.max(np.abs(numbers(one, k)))
+        np.testing.assert_allclose(numbers(other, k), numbers(one, k), rtol=1e-12, atol=1e-10 * scale, err_msg=k)
 
 
-# --- rollouts ----------------------------------------------------------------------------------------
-
-
-def test_straight_rollout_sweep_drifts_with_lateral_cog(tmp_path):
-    """DESIGN 1: zero drift at LaR 5:5, growing with the offset and changing side with it."""
-    params = SPEED
-    res = sweep.run(params, [sweep.axis("body.cog_y_m", [-0.3, 0.0, 0.3])], steady=False, duration_s=12.0,
-                    distance_m=15.0, chunk=2)
-    dev, path = res.columns["lateral_deviation_m"], res.columns["path_m"]
+def test_straight_rollout_sweep_drifts_with_lateral_cog(drift_in_process):
+    """DESIGN 1: zero drift at LaR 5:5, growing with the offset and changing side with it; the end of the
+    sweep's rollout is the end of a plain rollout of the same point."""
+    t = read_table(drift_in_process / "table.csv")
+    rows = np.flatnonzero(numbers(t, "body.cog_x_m") == 1.5)
+    dev, path = numbers(t, "lateral_deviation_m")[rows], numbers(t, "path_m")[rows]
     assert np.all(path > 15.0)
     assert abs(dev[1]) < 0.02 * max(abs(dev[0]), abs(dev[2]))
     assert np.sign(dev[0]) == -np.sign(dev[2]) and abs(dev[0]) > 0.01
-    assert res.chunk == 8 and res.n == 3
-    # The end of the sweep's rollout is the end of a plain rollout of the same point.
-    u = tdyn.scenario.straight(12.0, float(params.sim.dt_s), 3.0, pedal=0.4)
-    p = tdyn.set_field(params, "body.cog_y_m", 0.3)
+    assert np.sign(numbers(t, "d(lateral_deviation_m)/d(body.cog_y_m)")[rows[1]]) == np.sign(dev[2] - dev[0])
+    u = tdyn.scenario.straight(12.0, float(SPEED.sim.dt_s), 3.0, pedal=0.4)
+    p = tdyn.set_field(tdyn.set_field(SPEED, "body.cog_y_m", 0.3), "body.cog_x_m", 1.5)
     _, out = tdyn.rollout(p, tdyn.initial_state(p, jax_first(u)), u)
-    assert res.columns["front_axle_torque_Nm"][2] == pytest.approx(float(out["front_axle_torque_Nm"][-1]), rel=1e-9)
-    y = np.asarray(out["ref_y_m"])
-    assert res.columns["lateral_deviation_m"][2] == pytest.approx(
-        simulate.path_deviation(np.asarray(out["ref_x_m"]), y, 15.0)[0], rel=1e-6)
+    assert numbers(t, "front_axle_torque_Nm")[rows[2]] == pytest.approx(float(out["front_axle_torque_Nm"][-1]), rel=1e-9)
+    assert dev[2] == pytest.approx(float(simulate.path_deviation(np.asarray(out["ref_x_m"]), np.asarray(out["ref_y_m"]),
+                                                                 15.0)[0]), rel=1e-6)
 
 
 def jax_first(u):
