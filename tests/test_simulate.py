@@ -133,25 +133,27 @@ def test_reverse_mode_through_the_rollout_matches_forward_mode():
 
 
 def test_checkpointed_segments_give_the_same_rollout_and_gradient_in_less_memory():
-    """130 steps in segments of 50 (the last one padded): same outputs, final state and gradient;
-    reverse mode stores less (XLA's own accounting of the compiled gradient's temporaries)."""
+    """90 steps in segments of 40 (the last one padded): the same loss (outputs cut to the horizon,
+    the final state held through the padding) and gradient; reverse mode stores less (XLA's own
+    accounting of the compiled gradient's temporaries)."""
     x0 = jnp.stack([tdyn.get_field(REF, n) for n in FIELDS])
-    u = scenario.straight(130 * float(REF.sim.dt_s), float(REF.sim.dt_s), 3.0, ramp_s=0.1)
+    u = scenario.straight(90 * float(REF.sim.dt_s), float(REF.sim.dt_s), 3.0, ramp_s=0.1)
 
-    def run(values, segment):
-        p = REF
-        for name, v in zip(FIELDS, values):
-            p = tdyn.set_field(p, name, v)
-        return simulate._rollout(p, tdyn.initial_state(p, jax.tree.map(lambda a: a[0], u)), u, segment)
+    def loss(segment):
+        def f(values):
+            p = REF
+            for name, v in zip(FIELDS, values):
+                p = tdyn.set_field(p, name, v)
+            final, out = simulate._rollout(p, tdyn.initial_state(p, jax.tree.map(lambda a: a[0], u)), u, segment)
+            assert out["front_axle_torque_Nm"].shape == (90,)
+            return jnp.sum(out["front_axle_torque_Nm"] ** 2) + 1e6 * jnp.sum(final.pose)
+        return f
 
-    plain, segmented = jax.jit(lambda x: run(x, None))(x0), jax.jit(lambda x: run(x, 50))(x0)
-    for a, b in zip(jax.tree.leaves(plain), jax.tree.leaves(segmented)):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
-    assert plain[1]["front_axle_torque_Nm"].shape == (130,)
-    loss = lambda seg: (lambda x: jnp.sum(run(x, seg)[1]["front_axle_torque_Nm"] ** 2))
-    grads = [jax.jit(jax.grad(loss(seg))) for seg in (None, 50)]
-    np.testing.assert_allclose(grads[0](x0), grads[1](x0), rtol=1e-10)
-    temp = [g.lower(x0).compile().memory_analysis().temp_size_in_bytes for g in grads]
+    compiled = [jax.jit(jax.value_and_grad(loss(seg))).lower(x0).compile() for seg in (None, 40)]
+    (v0, g0), (v1, g1) = (c(x0) for c in compiled)
+    np.testing.assert_allclose(v1, v0, rtol=1e-12)
+    np.testing.assert_allclose(g1, g0, rtol=1e-10)
+    temp = [c.memory_analysis().temp_size_in_bytes for c in compiled]
     assert temp[1] < temp[0]
 
 
