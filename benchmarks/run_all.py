@@ -2,6 +2,7 @@
 
     python benchmarks/run_all.py [--quick] [--only rollout,fit,jacobian,sweep,mjx,memory] [--label NAME]
                                  [--results benchmarks/RESULTS.md] [--timeout-s 1800] [--pin-cores N]
+                                 [--args NAME="ARGS"]...
 
 Each benchmark script runs in its own process (its own compiles, JAX configuration and device
 count) with the arguments below, and its markdown report goes into RESULTS.md verbatim, beside the
@@ -26,7 +27,9 @@ bandwidth is still shared). The label says so.
 | mjx | mjx.py (--quick) | MJX steps/s at batch 1/64/1024 beside the planar model |
 | memory | memory.py (--quick) | gradient memory against horizon and batch: reverse, checkpointed, forward |
 
-On a GPU the sweep runs with --points 100000 (10^5 scenarios) unless --quick.
+On a GPU the sweep runs with --points 100000 (10^5 scenarios) unless --quick. --args NAME="ARGS"
+appends arguments to one benchmark's command (e.g. --args mjx="--duration-s 1"); RESULTS.md shows
+the command as run.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import argparse
 import datetime
 import os
 import re
+import shlex
 import subprocess
 import sys
 import threading
@@ -115,6 +119,8 @@ def main(argv=None):
     ap.add_argument("--label", help="the machine's section label (default: platform and device name)")
     ap.add_argument("--results", type=Path, default=HERE / "RESULTS.md")
     ap.add_argument("--timeout-s", type=float, default=1800.0, help="per benchmark")
+    ap.add_argument("--args", action="append", default=[], metavar='NAME="ARGS"',
+                    help="extra arguments for one benchmark's script (repeatable)")
     ap.add_argument("--pin-cores", type=int, metavar="N",
                     help="run the benchmarks side by side, each pinned to its own N cores (CPU figures)")
     args = ap.parse_args(argv)
@@ -125,6 +131,11 @@ def main(argv=None):
     platform, name = device()
     label = args.label or f"{platform}: {name}" + (f", {args.pin_cores} cores pinned" if args.pin_cores else "")
     cmds = commands(args.quick, platform)
+    for item in args.args:
+        bench, _, extra = item.partition("=")
+        if bench not in cmds:
+            ap.error(f"--args {item}: unknown benchmark {bench!r}; choose from {', '.join(BENCHMARKS)}")
+        cmds[bench] = cmds[bench] + shlex.split(extra)
     head = [f"## {label}\n", f"{datetime.date.today()}, tdyn {git_revision()}, Python {sys.version.split()[0]}, "
             f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f} at the start" + (" (--quick)" if args.quick else "")
             + "\n"]
