@@ -335,7 +335,7 @@ def _failed_points(result) -> int:
 
 def _print_sweep(result, summary) -> None:
     print(f"{result.n} design points in {result.wall_s:.1f} s ({result.n / result.wall_s:.3g} points/s, compile "
-          f"included) on {result.devices} device(s), chunks of {result.chunk}")
+          f"included) on {result.devices} device(s), chunks of {result.chunk} ({result.chunk // result.devices} per device)")
     print(f"  {'output':<24} {'min':>12} {'max':>12}")
     for k, (lo, hi) in summary["ranges"].items():
         print(f"  {k:<24} {lo:12.5g} {hi:12.5g}")

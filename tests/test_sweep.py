@@ -1,6 +1,6 @@
-"""Design sweeps (tdyn/sweep.py, `tdyn sweep`): grid parsing and refusals, the same table on one and two
-devices and for any chunk size, sensitivities against finite differences of the sweep itself, and
-straight rollouts with their lateral deviation.
+"""Design sweeps (tdyn/sweep.py, `tdyn sweep`): grid parsing and refusals, steady circles and their
+sensitivities against finite differences of the sweep itself, straight rollouts with their lateral
+deviation, the same table bit for bit on one and two devices, and other chunk sizes to rounding.
 
 Few compiles: the one-device and two-device runs (straight rollouts, cheap to compile) are subprocesses
 started first and collected last, so they compile while the in-process sweeps run.
