@@ -209,7 +209,7 @@ def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True,
 
         substeps = dynamics.default_substeps(dt)
     static = Static(tuple(free), steady_kind, ds.targets, bool(offsets), bool(gain), float(ds.sigma_Nm), huber, n_real,
-                    backend, substeps)
+                    backend=backend, substeps=substeps)
     return Problem(ds, params, static, arrays, tuple(e[0] for e in entries[:n_real]), t, dt)
 
 
