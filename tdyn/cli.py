@@ -43,40 +43,32 @@ class CliError(Exception):
     """A bad command line or input file: reported in one line, exit status 2."""
 
 
-def _positive(name):
+def _number(name, cast, valid, complaint):
+    """An argparse type: text -> cast(text), refused in one line unless valid(value)."""
     def parse(text):
         try:
-            v = float(text)
+            v = cast(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not math.isfinite(v) or v <= 0:
-            raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {text!r}")
+            kind = "an integer" if cast is int else "a number"
+            raise argparse.ArgumentTypeError(f"{name} must be {kind}, got {text!r}") from None
+        if not valid(v):
+            raise argparse.ArgumentTypeError(complaint(text))
         return v
     return parse
+
+
+def _positive(name):
+    return _number(name, float, lambda v: math.isfinite(v) and v > 0,
+                   lambda text: f"{name} must be a finite number > 0, got {text!r}")
 
 
 def _finite(name, lo, hi):
-    def parse(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not (math.isfinite(v) and lo <= v <= hi):
-            raise argparse.ArgumentTypeError(f"{name} = {text} is outside the valid range [{lo:g}, {hi:g}]")
-        return v
-    return parse
+    return _number(name, float, lambda v: math.isfinite(v) and lo <= v <= hi,
+                   lambda text: f"{name} = {text} is outside the valid range [{lo:g}, {hi:g}]")
 
 
 def _count(name):
-    def parse(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {text!r}")
-        return v
-    return parse
+    return _number(name, int, lambda v: v >= 1, lambda text: f"{name} must be >= 1, got {text!r}")
 
 
 def _load(args):
