@@ -129,15 +129,17 @@ def _from_box(v, logit):
 
 
 def _gradient(J, r, v, lo, hi):
-    """g = J^T r in box coordinates and the held coordinates: at a bound, descent (-g) pointing out."""
+    """The projected gradient of F in box coordinates (J^T r with the held coordinates' entries
+    zero) and the held coordinates: at a bound, with descent (-J^T r) pointing out of the box."""
     g = J.T @ r
     held = ((v <= lo * (1.0 + 1e-6)) & (g > 0)) | ((v >= hi - 1e-6 * EPS) & (g < 0))
-    return g, held
+    return np.where(held, 0.0, g), held
 
 
 def _lm_step(J, r, v, lam, lo, hi):
     """The damped, projected Gauss-Newton step dv for one start in box coordinates, with the
-    predicted reduction, the scaling D and the projected gradient."""
+    predicted reduction, the scaling D and the projected gradient (held coordinates do not move, so
+    the predicted reduction is the same with it)."""
     A = J.T @ J
     g, held = _gradient(J, r, v, lo, hi)
     D = np.maximum(np.diag(A), 1e-12 * max(float(np.max(np.diag(A))), 1e-300))
@@ -146,7 +148,7 @@ def _lm_step(J, r, v, lam, lo, hi):
     dv[free] = np.linalg.solve(A[np.ix_(free, free)] + lam * np.diag(D[free]), -g[free])
     dv = np.clip(v + dv, lo, hi) - v
     predicted = -(g @ dv + 0.5 * dv @ A @ dv)
-    return dv, predicted, D, np.where(held, 0.0, g)
+    return dv, predicted, D, g
 
 
 def _orthogonal(g, D, cost, gtol) -> bool:
@@ -196,8 +198,7 @@ def levenberg_marquardt(problem: Problem, state: FitState, options: Options,
             ok = np.isfinite(cost_t[s]) and predicted > 0 and (state.cost[s] - cost_t[s]) > ACCEPT * predicted
             if ok:
                 rho = (state.cost[s] - cost_t[s]) / predicted
-                g_t, held_t = _gradient(J_t[s] / slope_t[s], r_t[s], v_t[s], lo, hi)
-                g_t = np.where(held_t, 0.0, g_t)
+                g_t = _gradient(J_t[s] / slope_t[s], r_t[s], v_t[s], lo, hi)[0]
                 reason = _tests(options, v[s], dv, D, g_t, state.cost[s], cost_t[s], predicted)
                 state.x[s], r[s], J[s], y[s], state.cost[s] = trial[s], r_t[s], J_t[s], y_t[s], cost_t[s]
                 state.lam[s] *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
