@@ -4,9 +4,12 @@ A steady state is a root of the rates of the integrated states, f(z) = 0 (the po
 With zero steer this is the straight run (a very large circle when the CoG is off the centreline);
 with a steer input it is a steady circle. The solve is Newton's method with an affine-invariant
 damping test (Deuflhard's natural monotonicity: a step length is accepted when the simplified Newton
-correction shrinks), run for a fixed number of iterations so it is jit/vmap clean. Derivatives of
-the root with respect to the parameters come from the implicit-function theorem via
-`jax.lax.custom_root`, not from unrolling the iterations:  dz*/dp = -(df/dz)^-1 df/dp.
+correction shrinks), in a while_loop that stops each point once converged (jit/vmap clean). Where
+it has not converged (a no-spin release or strong wind-up between the guess and the root can send it
+astray), the root is sought again from the guess by pseudo-transient continuation, which follows the
+physical transient to the stable steady state a rollout would reach. Derivatives of the root with
+respect to the parameters come from the implicit-function theorem via `jax.lax.custom_root`, not
+from unrolling the iterations:  dz*/dp = -(df/dz)^-1 df/dp.
 
 A steady state needs a drive that fixes the speed: the "speed" source and the hydrostatic drive (its
 pump flow) do; a prescribed motor torque on hard ground does not (the speed then grows or falls
@@ -29,6 +32,9 @@ from tdyn import loads
 from tdyn.vehicle import State, derivative, drive_source, initial_state, static_rolling_radius
 
 NEWTON_ITERATIONS = 30
+CONVERGED = 1e-12  # relative Newton correction max_i |dz_i| / max(|z_i|, 1) at which a root is accepted
+PTC_ITERATIONS = 200
+PTC_DT0_S = 1e-3  # first pseudo-time step [s], short against the wheel-spin time constants
 STEP_LENGTHS = 2.0 ** -np.arange(12)  # damping factors tried at each iteration, all in parallel (numpy: no
 # array at import, so an entry point can still set the device count)
 
@@ -41,21 +47,78 @@ def _rates(params, pose, unravel, inputs):
     return f
 
 
-def newton(f, z0, iterations=NEWTON_ITERATIONS):
-    """Damped Newton for f(z) = 0 with the natural monotonicity test; fixed iteration count."""
+def _relative(z, dz):
+    return jnp.max(jnp.abs(dz) / jnp.maximum(jnp.abs(z), 1.0))
 
-    def body(_, z):
-        J = jax.jacfwd(f)(z)
-        dz = solve_dense(J, -f(z))
-        size = jnp.sum(dz * dz)
+
+def _linearise(f, z):
+    """(df/dz, f(z)) from one forward-mode pass."""
+    return jax.jacfwd(lambda x: (f(x), f(x)), has_aux=True)(z)
+
+
+def correction_size(f, z):
+    """Relative size of the Newton correction at z, max_i |dz_i| / max(|z_i|, 1), dz = -(df/dz)^-1 f."""
+    J, r = _linearise(f, z)
+    return _relative(z, solve_dense(J, -r))
+
+
+def _rate_norm(z, r):
+    """RMS of the rates relative to max(|z|, 1) [1/s]."""
+    return jnp.sqrt(jnp.mean((r / jnp.maximum(jnp.abs(z), 1.0)) ** 2))
+
+
+def solve(f, z0, newton_iterations=NEWTON_ITERATIONS, ptc_iterations=PTC_ITERATIONS, dt0_s=PTC_DT0_S):
+    """Root of f from the guess z0: damped Newton, and where it has not converged after
+    `newton_iterations`, pseudo-transient continuation from z0 again. Returns the iterate with the
+    smallest (simplified) Newton correction seen.
+
+    Newton: z+ = z + t dz, dz = -(df/dz)^-1 f(z), with the longest t in STEP_LENGTHS whose simplified
+    correction -(df/dz)^-1 f(z + t dz) shrinks by (1 - t/4) (Deuflhard's natural monotonicity test).
+
+    Pseudo-transient continuation (Kelley and Keyes, SIAM J. Numer. Anal. 35, 1998): linearly implicit
+    Euler steps of the rates, z+ = z + (I / dt - df/dz)^-1 f(z), the pseudo-time step grown by switched
+    evolution relaxation, dt+ = dt ||f(z)|| / ||f(z+)|| (norms relative to max(|z|, 1)), and cut tenfold
+    where the step lands on a non-finite point. It follows the transient from z0 to the stable steady
+    state that a rollout would reach; as f -> 0, dt grows without bound and the step becomes Newton's.
+
+    Both share one loop body (one linearisation and one batch of trial rates per iteration), a
+    while_loop that stops each point once its correction is below CONVERGED: under vmap a point's
+    iterates do not depend on the rest of the batch.
+    """
+    eye = jnp.eye(z0.shape[0])
+    total = newton_iterations + ptc_iterations
+
+    def body(carry):
+        k, z, ptc, dt, norm, best, best_size = carry
+        J, r = _linearise(f, z)
+        dz = solve_dense(jnp.where(ptc, eye / dt, 0.0) - J, r)
         cand = z[None, :] + STEP_LENGTHS[:, None] * dz[None, :]
-        simplified = jax.vmap(lambda zc: solve_dense(J, -f(zc)))(cand)
-        ok = jnp.sum(simplified * simplified, axis=1) < size * (1.0 - STEP_LENGTHS / 4.0) ** 2
-        pick = jnp.argmax(ok)  # the longest acceptable step; the shortest if none is acceptable
-        pick = jnp.where(jnp.any(ok), pick, STEP_LENGTHS.shape[0] - 1)
-        return jnp.where(size > 0, cand[pick], z)
+        rates = jax.vmap(f)(cand)
+        simplified = jax.vmap(lambda rc: solve_dense(J, -rc))(rates)
+        shrink = jnp.sum(simplified * simplified, axis=1) < jnp.sum(dz * dz) * (1.0 - STEP_LENGTHS / 4.0) ** 2
+        pick = jnp.where(jnp.any(shrink), jnp.argmax(shrink), STEP_LENGTHS.shape[0] - 1)
+        norm_new = _rate_norm(cand[0], rates[0])
+        finite = jnp.isfinite(norm_new) & jnp.all(jnp.isfinite(simplified[0]))
+        pick = jnp.where(ptc, jnp.where(finite, 0, -1), pick)
+        znew = jnp.where(pick >= 0, cand[pick], z)
+        size = jnp.where(pick >= 0, _relative(znew, simplified[pick]), jnp.inf)
+        dt = jnp.where(finite, jnp.minimum(dt * norm / norm_new, 1e12), dt / 10.0)
+        norm = jnp.where(finite, norm_new, norm)
+        better = size < best_size
+        best, best_size = jnp.where(better, znew, best), jnp.where(better, size, best_size)
+        restart = (k + 1 == newton_iterations) & ~(best_size <= CONVERGED)
+        znew = jnp.where(restart, z0, znew)
+        norm = jnp.where(restart, norm0, norm)
+        return k + 1, znew, ptc | restart, jnp.where(restart, dt0_s, dt), norm, best, best_size
 
-    return jax.lax.fori_loop(0, iterations, body, z0)
+    def cond(carry):
+        k, *_, best_size = carry
+        return (k < total) & ~(best_size <= CONVERGED)
+
+    inf = jnp.asarray(jnp.inf, z0.dtype)
+    norm0 = _rate_norm(z0, f(z0))
+    init = (0, z0, jnp.asarray(newton_iterations == 0), jnp.asarray(dt0_s, z0.dtype), norm0, z0, inf)
+    return jax.lax.while_loop(cond, body, init)[5]
 
 
 def _tangent_solve(g, y):
@@ -90,12 +153,10 @@ def _steady(params: VehicleParams, inputs: Inputs):
     z0, unravel = ravel_pytree(guess.dyn)
     f = _rates(params, guess.pose, unravel, inputs)
     tangent = _tangent_solve
-    z = jax.lax.custom_root(f, z0, lambda fun, x0: newton(fun, x0), tangent)
+    z = jax.lax.custom_root(f, z0, solve, tangent)
     state = State(pose=guess.pose, dyn=unravel(z))
-    _, rates, outputs = derivative(params, state, inputs)
-    correction = solve_dense(jax.jacfwd(f)(z), -ravel_pytree(rates)[0])
-    residual = jnp.max(jnp.abs(correction) / jnp.maximum(jnp.abs(z), 1.0))
-    outputs = {**outputs, "steady_residual": jax.lax.stop_gradient(residual)}
+    _, _, outputs = derivative(params, state, inputs)
+    outputs = {**outputs, "steady_residual": jax.lax.stop_gradient(correction_size(f, z))}
     return state, outputs
 
 

@@ -28,10 +28,10 @@ def sample(params, n, seed):
     return batched
 
 
-@pytest.mark.parametrize("axle_diff,centre", [("nospin", "rigid"), ("locked", "rigid"), ("open", "open")])
-def test_finite_everywhere_in_the_class_ranges(axle_diff, centre):
+@pytest.mark.parametrize("axle_diff,centre,seed", [("nospin", "rigid", 0), ("locked", "rigid", 1), ("open", "open", 2)])
+def test_finite_everywhere_in_the_class_ranges(axle_diff, centre, seed):
     p = dataclasses.replace(REF, driveline=dataclasses.replace(REF.driveline, axle_diff=axle_diff, centre=centre))
-    batch = sample(p, N, seed=hash((axle_diff, centre)) % 2**32)
+    batch = sample(p, N, seed)
     u = scenario.straight(2.0, float(p.sim.dt_s), 4.0, ramp_s=0.5)
     s0 = tdyn.initial_state(p, jax.tree.map(lambda a: a[0], u))
     _, out = tdyn.batch_rollout(batch, s0, u, in_axes=(0, None, None))

@@ -6,10 +6,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.flatten_util import ravel_pytree
 
 import tdyn
 from conftest import reference_vehicle
-from tdyn import scenario
+from tdyn import scenario, steady
 
 REF = reference_vehicle()
 U = scenario.constant(carrier_speed_rad_s=3.0)
@@ -195,3 +196,36 @@ def test_lateral_offset_nospin_releases_only_the_heavy_wheel_that_locking_would_
     pc = tdyn.set_field(tdyn.set_field(p, "tire.eta_r", 0.23), "ground.K_m", 0.0235)
     _, o = tdyn.steady_state(pc, U)
     assert np.all(np.asarray(o["wheel_torque_Nm"]) > 100.0) and np.all(np.asarray(o["wheel_lock"]) > 0.99)
+
+
+# A point from the class ranges (DESIGN 9) where damped Newton from the kinematic guess stalls: the CoG
+# near the front axle winds the front up against the rear, and the front-right no-spin releases on the way.
+HARD = {"body.mass_kg": 15039.33751160286, "body.wheelbase_m": 2.9113251906884168, "body.track_m": 2.056769480783746,
+        "body.cog_x_m": 0.7091842865778906, "body.cog_y_m": -0.012007245715300707, "body.cog_h_m": 1.2070916745367457,
+        "tire.p_i_Pa": 383076.8074742449, "tire.p_c_Pa": 45275.48362941602, "tire.k_z_N_per_m": 663717.1519452999,
+        "tire.eta_r": 0.9322591680894128, "tire.c_X": 0.9533835160449089, "ground.f_r": 0.026277912025572246,
+        "ground.c_Pa": 2380.834816084978, "ground.phi_deg": 38.71348213120776, "ground.K_m": 0.0054251284139764395}
+
+
+def test_steady_state_is_where_a_long_rollout_settles_where_newton_alone_stalls():
+    p = REF
+    for name, value in HARD.items():
+        p = tdyn.set_field(p, name, value)
+    _, out = tdyn.steady_state(p, scenario.constant(4.0))
+    assert float(out["steady_residual"]) < 1e-9
+    u = scenario.straight(20.0, float(p.sim.dt_s), 4.0, ramp_s=2.0)
+    _, log = tdyn.rollout(p, tdyn.initial_state(p, jax.tree.map(lambda a: a[0], u)), u)
+    for k in ("front_axle_torque_Nm", "rear_axle_torque_Nm", "yaw_rate_rad_s", "wheel_lock"):
+        np.testing.assert_allclose(np.asarray(out[k]), np.asarray(log[k][-1]), rtol=1e-6, atol=1e-6, err_msg=k)
+    assert float(out["front_axle_torque_Nm"]) < 0 < float(out["rear_axle_torque_Nm"])
+
+
+def test_pseudo_transient_continuation_finds_the_root_newton_finds_on_the_reference():
+    """Both solvers of tdyn.steady reach the same root where Newton converges (the reference)."""
+    state, _ = tdyn.steady_state(REF, U)
+    guess = tdyn.initial_state(REF, U, speed_mps=3.0 * float(REF.tire.r0_m))
+    z0, unravel = ravel_pytree(guess.dyn)
+    f = steady._rates(REF, guess.pose, unravel, U)
+    z = jax.jit(lambda z0: steady.solve(f, z0, newton_iterations=0))(z0)
+    assert float(steady.correction_size(f, z)) < 1e-9
+    np.testing.assert_allclose(np.asarray(z), np.asarray(ravel_pytree(state.dyn)[0]), rtol=1e-8, atol=1e-10)
