@@ -28,8 +28,8 @@ from jax.flatten_util import ravel_pytree
 from tdyn.params import VehicleParams
 from tdyn.scenario import Inputs
 from tdyn.simulate import solve_dense
-from tdyn import loads
-from tdyn.vehicle import State, derivative, drive_source, initial_state, static_rolling_radius
+from tdyn import ground, loads, tire
+from tdyn.vehicle import State, derivative, drive_source, initial_state
 
 NEWTON_ITERATIONS = 30
 CONVERGED = 1e-12  # relative Newton correction max_i |dz_i| / max(|z_i|, 1) at which a root is accepted
@@ -139,8 +139,10 @@ def _steady(params: VehicleParams, inputs: Inputs):
             f"driveline.drive = {params.driveline.drive!r} does not"
         )
     mp = loads.mass_properties(params.body)
-    r_e = static_rolling_radius(params, inputs)
-    resistance = mp.m * loads.G * (params.ground.f_r * jnp.cos(inputs.grade_rad) + jnp.sin(inputs.grade_rad))
+    # Motion resistance at the static loads (with the compaction of soft soil) and the grade.
+    contact = tire.contact(params.tire, loads.wheel_loads(params.body, mp, 0.0, 0.0, inputs.grade_rad))
+    r_e = jnp.mean(contact.r_e)
+    resistance = jnp.sum(ground.resistance(params.ground, contact)) + mp.m * loads.G * jnp.sin(inputs.grade_rad)
     omega_c, drive_states = src.steady_guess(params, inputs, resistance * r_e)
     guess = initial_state(params, inputs, speed_mps=omega_c * r_e)
     # Kinematic (bicycle) yaw rate and lateral velocity of the CoG for the steer input.

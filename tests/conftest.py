@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from pathlib import Path
@@ -80,6 +81,15 @@ def tmp_vehicle(tmp_path):
         return write_toml(tmp_path / (name or f"vehicle_{next(counter)}.toml"), raw)
 
     return make
+
+
+def on_lete_sand(params):
+    """params on LETE sand (Wong's table; DESIGN 9): Bekker ground with its moduli and shear fields."""
+    import jax.numpy as jnp
+
+    sand = dict(type="bekker", c_Pa=1.3e3, phi_deg=31.1, K_m=0.012, n=0.79, k_c_N_per_m_n1=102e3, k_phi_N_per_m_n2=5301e3)
+    sand = {k: v if isinstance(v, str) else jnp.asarray(v) for k, v in sand.items()}
+    return dataclasses.replace(params, ground=dataclasses.replace(params.ground, **sand))
 
 
 def reference_vehicle(drive: str = "speed"):

@@ -10,17 +10,14 @@ import pytest
 from jax.test_util import check_grads
 from scipy import integrate
 
-from conftest import reference_vehicle
+from conftest import on_lete_sand, reference_vehicle
 from tdyn import ground as gr
 from tdyn import tire as tr
 
 REF = reference_vehicle()
 GROUND, TIRE = REF.ground, REF.tire
 CONTACT = tr.contact(TIRE, 39000.0)
-# LETE sand (Wong's table; DESIGN 9).
-SAND = dataclasses.replace(GROUND, type="bekker", c_Pa=jnp.asarray(1.3e3), phi_deg=jnp.asarray(31.1),
-                           K_m=jnp.asarray(0.012), n=jnp.asarray(0.79), k_c_N_per_m_n1=jnp.asarray(102e3),
-                           k_phi_N_per_m_n2=jnp.asarray(5301e3))
+SAND = on_lete_sand(REF).ground
 
 
 def wong_thrust(F_max, X, K, i):

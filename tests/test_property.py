@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 
 import tdyn
-from conftest import reference_vehicle
+from conftest import on_lete_sand, reference_vehicle
 from tdyn import scenario
 from tdyn.params import CLASS_RANGES
 
-REF = reference_vehicle()
 N = 24
 
 
@@ -28,18 +27,25 @@ def sample(params, n, seed):
     return batched
 
 
-@pytest.mark.parametrize("axle_diff,centre,seed", [("nospin", "rigid", 0), ("locked", "rigid", 1), ("open", "open", 2)])
-def test_finite_everywhere_in_the_class_ranges(axle_diff, centre, seed):
-    p = dataclasses.replace(REF, driveline=dataclasses.replace(REF.driveline, axle_diff=axle_diff, centre=centre))
+@pytest.mark.parametrize("axle_diff,centre,drive,sand,seed", [
+    ("nospin", "rigid", "speed", False, 0), ("locked", "rigid", "speed", False, 1), ("open", "open", "speed", False, 2),
+    ("nospin", "rigid", "hydrostatic", True, 3),
+])
+def test_finite_everywhere_in_the_class_ranges(axle_diff, centre, drive, sand, seed):
+    """Speed drive on hard ground for three drivelines, and the hydrostatic drive (its motor shifting
+    by itself) on LETE sand, where the compaction resistance decides the motor displacement."""
+    p = reference_vehicle(drive)
+    p = on_lete_sand(p) if sand else p
+    p = dataclasses.replace(p, driveline=dataclasses.replace(p.driveline, axle_diff=axle_diff, centre=centre))
     batch = sample(p, N, seed)
-    u = scenario.straight(2.0, float(p.sim.dt_s), 4.0, ramp_s=0.5)
+    u = scenario.straight(2.0, float(p.sim.dt_s), 4.0, ramp_s=0.5, pedal=0.4)
     s0 = tdyn.initial_state(p, jax.tree.map(lambda a: a[0], u))
     _, out = tdyn.batch_rollout(batch, s0, u, in_axes=(0, None, None))
     for k, v in out.items():
         assert np.all(np.isfinite(v)), k
 
     def front(params):
-        out = tdyn.steady_state(params, scenario.constant(4.0))[1]
+        out = tdyn.steady_state(params, scenario.constant(4.0, pedal=0.4))[1]
         return out["front_axle_torque_Nm"], out
 
     grads, steady = jax.vmap(jax.grad(front, has_aux=True))(batch)
