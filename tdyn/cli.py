@@ -165,10 +165,7 @@ def cmd_simulate(args) -> int:
           flush=True)
     t0 = time.perf_counter()
     if args.backend == "mjx":
-        try:
-            from tdyn import mjx as tmjx
-        except ImportError as err:
-            raise CliError(str(err)) from None
+        tmjx = _import_mjx()
         road = tmjx.terrain.uneven(args.road_amplitude_m, args.road_wavelength_m) if args.road_amplitude_m > 0 else None
         _, outputs = tmjx.rollout(params, inputs, road)
     else:
@@ -261,6 +258,8 @@ examples:
       --duration-s 75 --out out/drift     straight rollouts from rest: lateral drift over 100 m
   tdyn sweep data/ewh35/vehicle.toml --drive speed --protocol fws --grid steer.radius_m=4.7,6.6,8.8 \
       --grid driveline.axle_diff=nospin,locked --out out/fws     steering-cycle rollouts, two drivelines
+  tdyn sweep data/ewh35/vehicle.toml --backend mjx --drive speed --grid scenario.grade_pct=0,5,10 \
+      --duration-s 5 --out out/grade3d     3D rollouts (roll, pitch, tire springs) up three grades
 
 grid fields: any scalar vehicle field by its dotted name (body.cog_x_m, tire.k_z_N_per_m, ground.K_m,
 ...; choices such as driveline.axle_diff=nospin,locked,open compile once each), and the scenario
@@ -281,12 +280,23 @@ Exit status 1 when some points did not converge or came out non-finite (they sta
 """
 
 
+def _import_mjx():
+    """tdyn.mjx, or a CliError with the install line when MuJoCo MJX is missing."""
+    try:
+        from tdyn import mjx
+    except ImportError as err:
+        raise CliError(str(err)) from None
+    return mjx
+
+
 def cmd_sweep(args) -> int:
     import jax
 
     from tdyn import files, sweep
 
     params = _load(args)
+    if args.backend == "mjx":
+        _import_mjx()
     axes = [sweep.parse_grid(g) for g in args.grid]
     if args.distance_m is not None and (args.steady or args.protocol != "straight"):
         raise CliError("--distance-m applies to straight rollouts (no --steady, --protocol straight)")
@@ -294,13 +304,14 @@ def cmd_sweep(args) -> int:
     n = math.prod(len(a.values) for a in axes)
     header = (f"sweeping {n} design points ({' x '.join(f'{a.name} [{len(a.values)}]' for a in axes)}), "
               f"{'steady states' if args.steady else args.protocol + ' rollouts'}"
-              f"{', with sensitivities' if args.grad else ''}, drive {params.driveline.drive}, on {len(devices)} "
+              f"{', with sensitivities' if args.grad else ''}, drive {params.driveline.drive}, {args.backend} backend, "
+              f"on {len(devices)} "
               f"{devices[0].platform} device(s); the first chunk includes the compile")
     try:
         result = sweep.run(params, axes, args.steady, args.protocol, outputs=args.outputs, grad=args.grad,
                            duration_s=args.duration_s, distance_m=args.distance_m,
                            convention=args.radius_convention, chunk=args.chunk, devices=devices,
-                           progress=sweep.Progress(n, header=header))
+                           progress=sweep.Progress(n, header=header), backend=args.backend)
     except ValueError as err:
         if isinstance(err, ParamError):
             raise
@@ -308,6 +319,7 @@ def cmd_sweep(args) -> int:
     out = Path(args.out)
     failed = _failed_points(result)
     summary = {"vehicle": str(args.vehicle), "kind": result.kind, "protocol": args.protocol, "drive": params.driveline.drive,
+               "backend": args.backend,
                "points": result.n, "grid": {a.name: list(a.values) for a in axes},
                "outputs": list(result.outputs), "wall_s": result.wall_s, "points_per_s": result.n / result.wall_s,
                "devices": result.devices, "chunk": result.chunk, "failed_points": failed,
@@ -565,6 +577,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "rounded up to a multiple of 8); the table is the same on any number of devices")
     sw.add_argument("--drive", choices=["speed", "torque", "hydrostatic"],
                     help="drive source (default: the file's driveline.drive)")
+    sw.add_argument("--backend", choices=["planar", "mjx"], default="planar",
+                    help="planar model (default), or rollouts of the 3D model on flat ground (MuJoCo MJX; "
+                         "pip install 'tdyn[mjx]'; about 10x slower per point, one long compile)")
     sw.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a vehicle field for every point, e.g. --set sim.dt_s=0.004 (repeatable)")
     sw.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")

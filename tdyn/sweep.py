@@ -18,7 +18,8 @@ function sets the fields (`set_field`), builds the inputs and returns the chosen
   `simulate.step` in `lax.scan`, keeping only the last step's outputs and the reference point's path,
   so memory per point does not grow with the outputs logged; straight runs report the lateral deviation
   of the rear-axle centre (DESIGN 3.6) at `distance_m` of path (or at the end of the run) and the path
-  covered; steering runs report the end of the steady circle of the steering cycle.
+  covered; steering runs report the end of the steady circle of the steering cycle. With
+  backend "mjx" the same inputs drive the 3D model (tdyn.mjx.dynamics.stepper) on flat ground.
 With `grad`, `jax.jacfwd` of the point function adds d(output)/d(field) for every numeric field: forward
 mode through the rollout, implicit-function derivatives through the steady state (custom_root).
 
@@ -63,6 +64,7 @@ SCENARIO: dict[str, Spec] = {
 }
 MODE = "steer.mode"
 PROTOCOLS = ("straight", "fws", "4ws")
+BACKENDS = ("planar", "mjx")
 STEERING_CYCLE_FIELDS = ("steer.radius_m", "scenario.carrier_speed_rad_s", "scenario.pedal")
 DEFAULT_OUTPUTS = ("front_axle_torque_Nm", "rear_axle_torque_Nm", "front_share", "windup_power_W",
                    "vehicle_speed_mps", "yaw_rate_rad_s")
@@ -206,6 +208,8 @@ class Plan:
     convention: str = "reference"
     distance_m: float | None = None
     grad: bool = False
+    backend: str = "planar"  # planar (simulate.step) or mjx (the 3D model, tdyn.mjx, flat ground); rollouts only
+    substeps: int = 1  # mjx: MJX steps per logged sample
 
 
 def _command(plan: Plan, p: VehicleParams, x, four_ws):
@@ -240,20 +244,30 @@ def _values(plan: Plan, base: VehicleParams, template, x, four_ws):
         out = _derived(out)
         return jnp.stack([out[k] for k in plan.outputs])
 
+    first = jax.tree.map(lambda prof, amp: prof[0] * amp, template, u)
+    state0, step = _stepper(plan.backend, p, first, plan.substeps)
+
     def body(carry, unit):
         state, _ = carry
-        state, out = simulate.step(p, state, jax.tree.map(jnp.multiply, unit, u))
+        state, out = step(state, jax.tree.map(jnp.multiply, unit, u))
         return (state, out), (out["ref_x_m"], out["ref_y_m"])
 
-    first = jax.tree.map(lambda prof, amp: prof[0] * amp, template, u)
-    state0 = initial_state(p, first)
-    shapes = jax.eval_shape(lambda: simulate.step(p, state0, first)[1])
+    shapes = jax.eval_shape(lambda: step(state0, first)[1])
     zeros = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
     (_, last), (ref_x, ref_y) = jax.lax.scan(body, (state0, zeros), template)
     out = _derived(last)
     if plan.kind == "straight":
         out["lateral_deviation_m"], out["path_m"] = simulate.path_deviation(ref_x, ref_y, plan.distance_m)
     return jnp.stack([out[k] for k in plan.outputs])
+
+
+def _stepper(backend: str, p: VehicleParams, first, substeps: int = 1):
+    """(initial state at rest, step(state, inputs) -> (state, outputs)) of one logged sample."""
+    if backend == "mjx":
+        from tdyn.mjx import dynamics, terrain
+
+        return dynamics.stepper(p, first, terrain.flat(), substeps)
+    return initial_state(p, first), lambda state, u: simulate.step(p, state, u)
 
 
 @functools.lru_cache(maxsize=None)
@@ -432,7 +446,7 @@ def _kind(is_steady: bool, protocol: str, axes: list[Axis]) -> tuple[str, bool]:
 def run(params: VehicleParams, axes: list[Axis], steady: bool = True, protocol: str = "straight", outputs=None,
         grad: bool = False,
         duration_s: float = 10.0, distance_m: float | None = None, convention: str = "reference",
-        chunk: int | None = None, devices=None, progress=None) -> Result:
+        chunk: int | None = None, devices=None, progress=None, backend: str = "planar") -> Result:
     """Evaluate every point of the grid (the Cartesian product of axes, first axis slowest).
 
     - params: the vehicle (unbatched); its static fields may be overridden by choice axes.
@@ -448,9 +462,16 @@ def run(params: VehicleParams, axes: list[Axis], steady: bool = True, protocol: 
       grid, rounded up to a multiple of LANES); a chunk holds chunk x devices points.
     - devices: the devices to shard over (default: every device, jax.devices()).
     - progress: a callable(done points), e.g. Progress(n).
+    - backend: "planar", or "mjx" for rollouts of the 3D model on flat ground (tdyn.mjx; needs the
+      mjx extra; grades are real planes there, scenario.grade_pct).
     Returns a Result; raises ParamError for a grid that does not fit the vehicle or the kind.
     """
     t0 = time.perf_counter()
+    if backend not in BACKENDS:
+        raise ParamError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
+    if backend == "mjx" and steady:
+        raise ParamError("--steady solves the planar model; the mjx backend rolls out only "
+                         "(drop --steady or use --backend planar)")
     kind, turn = _kind(steady, protocol, axes)
     check_corners(params, axes)
     grid = points(axes)
@@ -472,10 +493,15 @@ def run(params: VehicleParams, axes: list[Axis], steady: bool = True, protocol: 
         four = np.full(n, 1.0 if protocol == "4ws" else 0.0)
     if turn:
         _check_radii(params, grid, four, convention)
-    _check_outputs(params, kind, outputs)
+    _check_outputs(params, kind, outputs, backend)
     if kind == "steady" and "steady_residual" not in outputs:
         outputs = outputs + ("steady_residual",)
-    plan = Plan(kind, vehicle_names, scenario_names, outputs, turn, convention, distance_m, bool(grad))
+    substeps = 1
+    if backend == "mjx":
+        from tdyn.mjx import dynamics
+
+        substeps = dynamics.default_substeps(float(params.sim.dt_s))
+    plan = Plan(kind, vehicle_names, scenario_names, outputs, turn, convention, distance_m, bool(grad), backend, substeps)
     devices = list(devices if devices is not None else jax.devices())
     D = len(devices)
     per_device = chunk or DEFAULT_CHUNK["steady" if kind == "steady" else "rollout"]
@@ -573,21 +599,26 @@ def _check_radii(params, grid, four, convention):
                          f"{t[i]:g} m (needs > {t[i]:g} m)")
 
 
-def output_names(params: VehicleParams, kind: str) -> tuple[str, ...]:
-    """The scalar outputs a sweep of this kind ("steady", "straight", "cycle") can report."""
+def output_names(params: VehicleParams, kind: str, backend: str = "planar") -> tuple[str, ...]:
+    """The scalar outputs a sweep of this kind ("steady", "straight", "cycle") on this backend can report."""
     u = scenario.constant(3.0)
-    shapes = jax.eval_shape(lambda: derivative(params, initial_state(params, u), u)[2])
+    if backend == "mjx":
+        state0, step = _stepper(backend, params, u)
+        shapes = jax.eval_shape(lambda: step(state0, u)[1])
+    else:
+        shapes = jax.eval_shape(lambda: derivative(params, initial_state(params, u), u)[2])
     names = [k for k, v in shapes.items() if v.shape == ()] + ["front_share"]
-    names += ["steady_residual"] if kind == "steady" else ["x_m", "y_m", "heading_rad"]
+    names += ["steady_residual"] if kind == "steady" else [k for k in ("x_m", "y_m", "heading_rad") if k not in names]
     names += list(STRAIGHT_OUTPUTS) if kind == "straight" else []
     return tuple(names)
 
 
-def _check_outputs(params, kind, outputs):
-    known = output_names(params, kind)
+def _check_outputs(params, kind, outputs, backend):
+    known = output_names(params, kind, backend)
     for k in outputs:
         if k not in known:
-            raise ParamError(f"--outputs {k}: not a scalar output of a {kind} sweep; known: {', '.join(known)}")
+            raise ParamError(f"--outputs {k}: not a scalar output of a {kind} sweep on the {backend} backend; "
+                             f"known: {', '.join(known)}")
 
 
 def sensitivity_ranking(result: Result) -> dict[str, list[tuple[str, float]]]:

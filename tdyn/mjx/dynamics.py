@@ -190,11 +190,13 @@ def initial_state(params: VehicleParams, inputs0: Inputs, terrain=None) -> State
     return State3D(d, z0, jnp.zeros(4, f), jnp.zeros((), f))
 
 
-def _rollout(params: VehicleParams, inputs: Inputs, terrain, substeps: int):
+def stepper(params: VehicleParams, inputs0: Inputs, terrain, substeps: int):
+    """(state at rest, sample step): step(state, u) -> (state, outputs) advances one logged sample of
+    params.sim.dt_s in `substeps` MJX steps under inputs u, logging the outputs of its first sub-step.
+    The step is wrapped in jax.checkpoint; scan it over the samples (rollout does, and tdyn.sweep)."""
     _, mx, layout = mdl.base(params.body.added_mass_kg.shape[-1])
     h = params.sim.dt_s / substeps
     mx = mdl.parametrise(mx, layout, params, h)
-    state0 = initial_state(params, jax.tree.map(lambda a: a[0], inputs), terrain)
 
     def substep(state, u):
         new, (d, k, w) = _substep(mx, layout, params, terrain, state, u, h)
@@ -207,6 +209,11 @@ def _rollout(params: VehicleParams, inputs: Inputs, terrain, substeps: int):
         out = jax.tree.map(lambda a: a[0], outs)
         return state._replace(heading=state.heading + params.sim.dt_s * out["yaw_rate_rad_s"]), out
 
+    return initial_state(params, inputs0, terrain), sample
+
+
+def _rollout(params: VehicleParams, inputs: Inputs, terrain, substeps: int):
+    state0, sample = stepper(params, jax.tree.map(lambda a: a[0], inputs), terrain, substeps)
     return jax.lax.scan(sample, state0, inputs)
 
 
