@@ -15,8 +15,16 @@ What is measured, on the reference vehicle (data/ewh35/vehicle.toml) with the dr
   the peak resident memory of that process (ru_maxrss): memory stays flat as the grid grows because
   the points run in chunks of a fixed size (256) and a rollout keeps only its last outputs and the
   reference point's path. Throughput in scenarios/s and scenario-steps/s.
+- SciPy peer of the steady sweep: what a user would otherwise write, a Python loop of
+  `scipy.optimize.root(f, z0, jac=J, method="hybr", tol=1e-12)` over --scipy-points points spread
+  evenly through the same grid, f the same rates of the integrated states (`tdyn.steady.problem`)
+  and J its `jax.jacfwd`, both jitted with the point's fields as arguments and compiled before the
+  clock starts, z0 tdyn's own guess. Its points/s against tdyn's run-only points/s is the ratio;
+  agreement is the largest relative difference of the front-axle torque on those points, and
+  failures the points where SciPy reports no success.
 - devices: every sweep shards its chunks over --devices host CPU devices (default: the CPU count, as
-  the `tdyn sweep` command does); on a GPU machine the GPUs are used instead.
+  the `tdyn sweep` command does); on a GPU machine the GPUs are used instead. The SciPy loop runs on
+  one CPU core.
 
 Each measurement runs in its own subprocess (this script with --worker), so the device count is fixed
 before JAX starts and peak memory is that measurement's alone. Timings are wall clock on a machine that
@@ -52,6 +60,8 @@ def parse_args(argv=None):
     ap.add_argument("--rollout-drive", default="speed", help="drive source of the rollout sweeps (default speed)")
     ap.add_argument("--devices", type=int, default=None, help="host CPU devices (default: the CPU count)")
     ap.add_argument("--grad", action="store_true", help="steady sweep with sensitivities as well")
+    ap.add_argument("--scipy-points", type=int, default=200,
+                    help="points of the steady grid solved by scipy.optimize.root as the peer (default 200; 0: none)")
     ap.add_argument("--quick", action="store_true", help="smoke run: 1000 steady points, rollouts 64,128 x 2 s")
     ap.add_argument("--json", type=Path, help="write the rows as JSON here")
     ap.add_argument("--worker", choices=("steady", "rollout"), help=argparse.SUPPRESS)
@@ -102,6 +112,9 @@ def worker(args) -> dict:
         row.update(kind="steady" + (" + grad" if args.grad else ""), points=n, chunk=first.chunk,
                    wall_with_compile_s=t1 - t0, wall_run_s=t2 - t1, points_per_s=n / (t2 - t1),
                    points_per_s_with_compile=n / (t1 - t0), worst_residual=worst)
+        if args.scipy_points > 0:
+            row["scipy"] = scipy_steady(params, first, min(args.scipy_points, n))
+            row["scipy"]["ratio"] = row["points_per_s"] / row["scipy"]["points_per_s"]
     else:
         axes = rollout_axes(sweep, args.n)
         t0 = time.perf_counter()
@@ -115,6 +128,58 @@ def worker(args) -> dict:
     return row
 
 
+def scipy_steady(params, result, m: int) -> dict:
+    """The peer: scipy.optimize.root (hybr) per point on m points spread evenly through the grid."""
+    import jax
+    import numpy as np
+    import scipy
+    from scipy.optimize import root
+
+    import tdyn
+    from tdyn import scenario, steady, sweep
+    from tdyn.vehicle import State, derivative
+
+    names = [a.name for a in result.axes]
+    d = {k: spec.default for k, spec in sweep.SCENARIO.items()}
+    u = scenario.constant(d["scenario.carrier_speed_rad_s"], d["scenario.motor_torque_Nm"], 0.0,
+                          pedal=d["scenario.pedal"], motor_large=1.0)  # the sweep's straight-run command
+
+    def point(x):
+        p = params
+        for i, name in enumerate(names):
+            p = tdyn.set_field(p, name, x[i])
+        return p
+
+    def rates(x, z):
+        return steady.problem(point(x), u)[0](z)
+
+    def front(x, z):
+        _, _, unravel, pose = steady.problem(point(x), u)
+        return derivative(point(x), State(pose=pose, dyn=unravel(z)), u)[2]["front_axle_torque_Nm"]
+
+    f = jax.jit(rates)
+    J = jax.jit(jax.jacfwd(rates, argnums=1))
+    z_start = jax.jit(lambda x: steady.problem(point(x), u)[1])
+    torque = jax.jit(front)
+    idx = np.unique(np.linspace(0, result.n - 1, m).round().astype(int))
+    X = np.stack([np.asarray(result.columns[k], float) for k in names], axis=1)[idx]
+    z0 = np.asarray(z_start(X[0]))
+    f(X[0], z0).block_until_ready(), J(X[0], z0).block_until_ready(), torque(X[0], z0).block_until_ready()
+    t0 = time.perf_counter()
+    sols = []
+    for x in X:
+        sols.append(root(lambda z: np.asarray(f(x, z)), np.asarray(z_start(x)), jac=lambda z: np.asarray(J(x, z)),
+                         method="hybr", tol=1e-12))
+    wall = time.perf_counter() - t0
+    ours = np.asarray(result.columns["front_axle_torque_Nm"])[idx]
+    theirs = np.array([float(torque(x, s.x)) for x, s in zip(X, sols)])
+    ok = np.array([s.success for s in sols])
+    diff = np.abs(theirs - ours) / np.maximum(np.abs(ours), 1.0)
+    return {"points": int(idx.size), "wall_s": wall, "points_per_s": idx.size / wall, "failures": int((~ok).sum()),
+            "max_rel_diff_front": float(np.max(diff[ok])) if ok.any() else float("nan"),
+            "nfev_mean": float(np.mean([s.nfev for s in sols])), "version": scipy.__version__}
+
+
 def spawn(args, kind, n, drive) -> dict:
     env = dict(os.environ)
     devices = args.devices or os.cpu_count() or 1
@@ -122,7 +187,7 @@ def spawn(args, kind, n, drive) -> dict:
         env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}").strip()
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     cmd = [sys.executable, __file__, "--worker", kind, "--n", str(n), "--one-drive", drive,
-           "--duration-s", str(args.duration_s)] + (["--grad"] if args.grad else [])
+           "--duration-s", str(args.duration_s), "--scipy-points", str(args.scipy_points)] + (["--grad"] if args.grad else [])
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         raise SystemExit(f"worker {kind} {n} {drive} failed:\n{done.stderr[-3000:]}")
@@ -160,6 +225,14 @@ def main(argv=None) -> int:
         print(f"| {r['kind']} | {r['drive']} | {r['points']} | {r['devices']} {r['platform']} | {r['chunk']} | "
               f"{r['wall_with_compile_s']:.1f} | {'-' if run is None else f'{run:.2f}'} | "
               f"{'-' if rate is None else f'{rate:.3g}'} | {r['points_per_s_with_compile']:.3g} | {r['peak_rss_MiB']:.0f} |")
+    for r in rows:
+        if "scipy" in r:
+            sp = r["scipy"]
+            print(f"\nsteady {r['drive']}: worst steady_residual {r['worst_residual']:.1e}; SciPy peer (scipy "
+                  f"{sp['version']} optimize.root hybr, jitted f and jacfwd, one core) on {sp['points']} of the points: "
+                  f"{sp['points_per_s']:.3g} points/s ({sp['nfev_mean']:.1f} f calls per point), tdyn run-only "
+                  f"**{sp['ratio']:.1f}x** faster; {sp['failures']} SciPy failures; front-axle torque agrees to "
+                  f"{sp['max_rel_diff_front']:.1e} relative", end="")
     for r in rows:
         if "scenario_steps_per_s_with_compile" in r:
             print(f"\nrollout {r['points']} x {r['steps']} steps: {r['scenario_steps_per_s_with_compile']:.3g} "

@@ -131,7 +131,10 @@ def _tangent_solve(g, y):
                                        transpose_solve=lambda _, b: solve_dense(J.T, b))
 
 
-def _steady(params: VehicleParams, inputs: Inputs):
+def guess(params: VehicleParams, inputs: Inputs) -> State:
+    """The starting point of the solve: the drive source's own guess at the load torque of the motion
+    resistance (at the static loads, with the compaction of soft soil) and the grade, rolling at the
+    speed it gives, with the kinematic (bicycle) yaw rate and lateral velocity of the steer input."""
     src = drive_source(params)
     if src.steady_guess is None:
         raise ValueError(
@@ -139,24 +142,31 @@ def _steady(params: VehicleParams, inputs: Inputs):
             f"driveline.drive = {params.driveline.drive!r} does not"
         )
     mp = loads.mass_properties(params.body)
-    # Motion resistance at the static loads (with the compaction of soft soil) and the grade.
     contact = tire.contact(params.tire, loads.wheel_loads(params.body, mp, 0.0, 0.0, inputs.grade_rad))
     r_e = jnp.mean(contact.r_e)
     resistance = jnp.sum(ground.resistance(params.ground, contact)) + mp.m * loads.G * jnp.sin(inputs.grade_rad)
     omega_c, drive_states = src.steady_guess(params, inputs, resistance * r_e)
-    guess = initial_state(params, inputs, speed_mps=omega_c * r_e)
-    # Kinematic (bicycle) yaw rate and lateral velocity of the CoG for the steer input.
+    state = initial_state(params, inputs, speed_mps=omega_c * r_e)
     v = omega_c * r_e
     tan_f, tan_r = jnp.tan(jnp.mean(inputs.steer_rad[:2])), jnp.tan(jnp.mean(inputs.steer_rad[2:]))
     yaw = v * (tan_f - tan_r) / params.body.wheelbase_m
     v_y = v * tan_r + yaw * (params.body.wheelbase_m - mp.x_g)
     body = jnp.stack([v, v_y, yaw])
-    guess = State(pose=guess.pose, dyn=dataclasses.replace(guess.dyn, body=body, drive=drive_states))
-    z0, unravel = ravel_pytree(guess.dyn)
-    f = _rates(params, guess.pose, unravel, inputs)
-    tangent = _tangent_solve
-    z = jax.lax.custom_root(f, z0, solve, tangent)
-    state = State(pose=guess.pose, dyn=unravel(z))
+    return State(pose=state.pose, dyn=dataclasses.replace(state.dyn, body=body, drive=drive_states))
+
+
+def problem(params: VehicleParams, inputs: Inputs):
+    """(f, z0, unravel, pose): the rates f(z) of the flattened integrated states whose root is the
+    steady state, the guess z0, the map back to a Dyn and the pose the rates are evaluated at."""
+    start = guess(params, inputs)
+    z0, unravel = ravel_pytree(start.dyn)
+    return _rates(params, start.pose, unravel, inputs), z0, unravel, start.pose
+
+
+def _steady(params: VehicleParams, inputs: Inputs):
+    f, z0, unravel, pose = problem(params, inputs)
+    z = jax.lax.custom_root(f, z0, solve, _tangent_solve)
+    state = State(pose=pose, dyn=unravel(z))
     _, _, outputs = derivative(params, state, inputs)
     outputs = {**outputs, "steady_residual": jax.lax.stop_gradient(correction_size(f, z))}
     return state, outputs

@@ -223,9 +223,7 @@ def test_steady_state_is_where_a_long_rollout_settles_where_newton_alone_stalls(
 def test_pseudo_transient_continuation_finds_the_root_newton_finds_on_the_reference():
     """Both solvers of tdyn.steady reach the same root where Newton converges (the reference)."""
     state, _ = tdyn.steady_state(REF, U)
-    guess = tdyn.initial_state(REF, U, speed_mps=3.0 * float(REF.tire.r0_m))
-    z0, unravel = ravel_pytree(guess.dyn)
-    f = steady._rates(REF, guess.pose, unravel, U)
+    f, z0, _, _ = steady.problem(REF, U)
     z = jax.jit(lambda z0: steady.solve(f, z0, newton_iterations=0))(z0)
     assert float(steady.correction_size(f, z)) < 1e-9
     np.testing.assert_allclose(np.asarray(z), np.asarray(ravel_pytree(state.dyn)[0]), rtol=1e-8, atol=1e-10)
