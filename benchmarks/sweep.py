@@ -136,13 +136,13 @@ def scipy_steady(params, result, m: int) -> dict:
     from scipy.optimize import root
 
     import tdyn
-    from tdyn import scenario, steady, sweep
+    from tdyn import steady, sweep
     from tdyn.vehicle import State, derivative
 
     names = [a.name for a in result.axes]
-    d = {k: spec.default for k, spec in sweep.SCENARIO.items()}
-    u = scenario.constant(d["scenario.carrier_speed_rad_s"], d["scenario.motor_torque_Nm"], 0.0,
-                          pedal=d["scenario.pedal"], motor_large=1.0)  # the sweep's straight-run command
+    # The sweep's own command for a straight steady run (the grid has no scenario fields).
+    u = sweep._command(sweep.Plan(kind="steady", vehicle=(), scenario=(), outputs=(), steering=False), params,
+                       np.zeros(0), 0.0)
 
     def point(x):
         p = params
@@ -154,8 +154,9 @@ def scipy_steady(params, result, m: int) -> dict:
         return steady.problem(point(x), u)[0](z)
 
     def front(x, z):
-        _, _, unravel, pose = steady.problem(point(x), u)
-        return derivative(point(x), State(pose=pose, dyn=unravel(z)), u)[2]["front_axle_torque_Nm"]
+        p = point(x)
+        _, _, unravel, pose = steady.problem(p, u)
+        return derivative(p, State(pose=pose, dyn=unravel(z)), u)[2]["front_axle_torque_Nm"]
 
     f = jax.jit(rates)
     J = jax.jit(jax.jacfwd(rates, argnums=1))
