@@ -107,6 +107,8 @@ def sweep_figure(path: str | Path, axes: list, columns: dict, output: str, max_p
     x_axis = axes[0]
     second = axes[1] if len(axes) > 1 else None
     heat = second is not None and len(second.values) > 8 and x_axis.numeric and second.numeric
+    finite = y[np.isfinite(y)]
+    scale = (finite.min(), finite.max()) if finite.size else (None, None)  # one colour scale for every panel
     rest = axes[2:] if second is not None else []
     combos = [()]
     for a in rest:
@@ -117,7 +119,8 @@ def sweep_figure(path: str | Path, axes: list, columns: dict, output: str, max_p
         held = " (further axes held at their first value)" if len(rest) > 1 else f" (first {max_panels} values)"
     ncol = min(3, len(combos))
     nrow = -(-len(combos) // ncol)
-    fig, ax = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 3.9 * nrow), squeeze=False)
+    fig, ax = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 3.9 * nrow), squeeze=False,
+                           layout="constrained")
     for k, combo in enumerate(combos):
         a = ax.flat[k]
         sel = np.ones(y.size, bool)
@@ -132,7 +135,8 @@ def sweep_figure(path: str | Path, axes: list, columns: dict, output: str, max_p
                     m = sel & (np.asarray(columns[x_axis.name]) == xv) & (np.asarray(columns[second.name]) == sv)
                     if m.any():
                         grid[j, i] = y[m][0]
-            im = a.pcolormesh(xs, np.asarray(second.values), grid, shading="nearest", cmap="viridis")
+            im = a.pcolormesh(xs, np.asarray(second.values), grid, shading="nearest", cmap="viridis",
+                              vmin=scale[0], vmax=scale[1])
             fig.colorbar(im, ax=a, label=output)
             a.set_ylabel(second.name)
         else:
