@@ -45,7 +45,7 @@ def _setup():
 def _worker(job):
     seeds, args = job
     _setup()
-    from identify import FitConfig, fit, synth
+    from tdyn.identify import FitConfig, fit, synth
 
     programme, free, rate = synth.PROGRAMME, None, synth.RATE_HZ
     if args["quick"]:

@@ -141,7 +141,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def prepare(args):
     """(problem, X0, seconds) of identify.job.prepare with the default FitConfig (and --free)."""
-    from identify import job
+    from tdyn.identify import job
 
     t0 = time.perf_counter()
     config = job.FitConfig(free=tuple(args.free) if args.free else None)
@@ -185,13 +185,13 @@ class Timed:
 
 
 def theta_of(problem, x) -> list:
-    from identify import parameters
+    from tdyn.identify import parameters
 
     return np.asarray(parameters.to_theta(problem.static.free, np.asarray(x)[None, :problem.n_phys]))[0].tolist()
 
 
 def single_point_fun(problem):
-    from identify import residuals
+    from tdyn.identify import residuals
 
     def fun(x):
         return np.asarray(residuals.evaluate(problem, np.asarray(x, float)[None], with_jacobian=False)[0][0])
@@ -200,7 +200,7 @@ def single_point_fun(problem):
 
 
 def worker_tdyn(args, problem, X0) -> dict:
-    from identify import optimize, residuals
+    from tdyn.identify import optimize, residuals
 
     options = optimize.Options()
     if args.max_iterations:
@@ -250,7 +250,7 @@ def worker_mujoco(args, problem, X0) -> dict:
         from mujoco import minimize
     except ImportError as e:
         return {"skipped": f"mujoco is not installed ({e}); pip install mujoco"}
-    from identify import residuals
+    from tdyn.identify import residuals
 
     single = single_point_fun(problem)
 
@@ -299,7 +299,7 @@ def jacobian_functions(problem, x0):
     physical columns, all on problem's arrays."""
     import jax.numpy as jnp
 
-    from identify import residuals
+    from tdyn.identify import residuals
 
     P = problem.n_phys
     static = problem.static
@@ -373,7 +373,7 @@ def worker_jacobian(args, problem, X0) -> dict:
 
 def truncated(problem, steps: int):
     """The problem on the first `steps` samples of every run (time series; steady problems as they are)."""
-    from identify.residuals import Arrays
+    from tdyn.identify.residuals import Arrays
 
     if problem.static.steady or steps is None or steps >= problem.arrays.data.shape[-1]:
         return problem

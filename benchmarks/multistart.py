@@ -37,7 +37,7 @@ def main():
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from identify import FitConfig, fit
+    from tdyn.identify import FitConfig, fit
 
     starts = 4 if args.quick and args.starts == 16 else args.starts
     free = ("ground.K_m", "ground.f_r") if args.quick else None

@@ -78,7 +78,7 @@ def commands(quick: bool, platform: str) -> dict[str, list[str]]:
 def run_one(argv: list[str], timeout_s: float, cores: list[int] | None = None) -> tuple[str, float, str]:
     """(markdown, wall seconds, status) of one benchmark script, on its own cores if given."""
     t0 = time.perf_counter()
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE.parent), os.environ.get("PYTHONPATH", "")])}
+    env = dict(os.environ)
     if cores:
         flags = re.sub(r"--xla_force_host_platform_device_count=\d+", "", env.get("XLA_FLAGS", ""))
         env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={len(cores)}".strip()

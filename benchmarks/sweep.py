@@ -186,7 +186,6 @@ def spawn(args, kind, n, drive) -> dict:
     devices = args.devices or os.cpu_count() or 1
     if "xla_force_host_platform_device_count" not in env.get("XLA_FLAGS", ""):
         env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}").strip()
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     cmd = [sys.executable, __file__, "--worker", kind, "--n", str(n), "--one-drive", drive,
            "--duration-s", str(args.duration_s), "--scipy-points", str(args.scipy_points)] + (["--grad"] if args.grad else [])
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)

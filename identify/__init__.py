@@ -13,12 +13,12 @@ The global JAX configuration (float64, CPU device count) is the caller's: the `t
 sets it; in a notebook call `jax.config.update("jax_enable_x64", True)` first.
 """
 
-from identify.dataset import DatasetError
-from identify.dataset import load as load_dataset
-from identify.job import FitConfig, fit, prepare
-from identify.optimize import Options, ResumeError
-from identify.parameters import FreeError
-from identify.synth import SynthError, synthesize
+from tdyn.identify.dataset import DatasetError
+from tdyn.identify.dataset import load as load_dataset
+from tdyn.identify.job import FitConfig, fit, prepare
+from tdyn.identify.optimize import Options, ResumeError
+from tdyn.identify.parameters import FreeError
+from tdyn.identify.synth import SynthError, synthesize
 
 ERRORS = (DatasetError, FreeError, SynthError, ResumeError)
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from identify import dataset, optimize, parameters, report, residuals, uncertainty
+from tdyn.identify import dataset, optimize, parameters, report, residuals, uncertainty
 from tdyn import files
 from tdyn.params import load_vehicle
 

@@ -40,7 +40,7 @@ from typing import Callable
 import jax
 import numpy as np
 
-from identify.residuals import Problem, _evaluate, evaluate
+from tdyn.identify.residuals import Problem, _evaluate, evaluate
 from tdyn import files
 
 OPTIMIZERS = ("lm", "adam", "lbfgs")

@@ -42,7 +42,7 @@ def lumped(problem, theta, cov_theta, truth: dict) -> dict:
         k_c / b + k_phi                   (a Bekker modulus free; b the static patch's smaller side)."""
     import jax
 
-    from identify.uncertainty import lumped_pairs
+    from tdyn.identify.uncertainty import lumped_pairs
     from tdyn import loads, tire
     from tdyn.params import get_field, set_field
 

@@ -25,8 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from identify import parameters as prm
-from identify.dataset import ADDED, Dataset, DatasetError, Run, grid
+from tdyn.identify import parameters as prm
+from tdyn.identify.dataset import ADDED, Dataset, DatasetError, Run, grid
 from tdyn import scenario, simulate, steady, steering
 from tdyn.params import VehicleParams, get_field, pytree_dataclass, set_field
 from tdyn.vehicle import initial_state

@@ -29,8 +29,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from identify import residuals
-from identify.dataset import RUN_NUMBERS, Run
+from tdyn.identify import residuals
+from tdyn.identify.dataset import RUN_NUMBERS, Run
 from tdyn import files, simulate
 from tdyn.params import ParamError, apply_overrides, from_dict, read_toml
 from tdyn.vehicle import initial_state

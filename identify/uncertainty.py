@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from identify import parameters as prm
+from tdyn.identify import parameters as prm
 
 Z95 = 1.959963984540054
 RANK_TOL = 1e-6

@@ -389,7 +389,7 @@ cost.png, correlation.png, and checkpoint.json (written every iteration, for --r
 
 
 def _fit_config(args):
-    from identify import job, optimize
+    from tdyn.identify import job, optimize
 
     options = optimize.Options(optimizer=args.optimizer, max_iterations=args.max_iterations)
     return job.FitConfig(free=tuple(args.free) if args.free else None, priors=tuple(args.prior),
@@ -405,7 +405,7 @@ def _overrides(items):
 
 
 def cmd_fit(args) -> int:
-    from identify import job, report
+    from tdyn.identify import job, report
 
     out = Path(args.out)
     config = _fit_config(args)
@@ -422,7 +422,7 @@ def cmd_fit(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from identify import dataset
+    from tdyn.identify import dataset
     from tdyn.params import load_vehicle
 
     ds = dataset.load(args.dataset)
@@ -447,7 +447,7 @@ def cmd_check(args) -> int:
 
 
 def cmd_synth(args) -> int:
-    from identify import synth
+    from tdyn.identify import synth
 
     out = synth.synthesize(Path(args.vehicle), Path(args.truth), synth.read_noise(args.noise), args.seed, Path(args.out),
                            rate_hz=args.rate_hz, overrides=_overrides(args.set),
@@ -460,7 +460,7 @@ def cmd_synth(args) -> int:
 def cmd_report(args) -> int:
     import json
 
-    from identify import report
+    from tdyn.identify import report
 
     d = Path(args.dir)
     if not (d / "fit.json").is_file():
@@ -672,7 +672,7 @@ def main(argv: list[str] | None = None) -> int:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     errors: tuple = (ParamError, CliError)
     if args.command in ("fit", "check", "synth", "report"):
-        import identify
+        from tdyn import identify
 
         errors += identify.ERRORS
     try:

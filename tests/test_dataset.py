@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from identify import dataset
-from identify.dataset import DatasetError
+from tdyn.identify import dataset
+from tdyn.identify.dataset import DatasetError
 from tdyn import cli
 
 HERE = Path(__file__).resolve().parent

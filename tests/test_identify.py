@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, write_toml
-from identify import dataset, optimize, parameters as prm, residuals, uncertainty
-from identify.job import FitConfig, prepare
+from tdyn.identify import dataset, optimize, parameters as prm, residuals, uncertainty
+from tdyn.identify.job import FitConfig, prepare
 from tdyn import cli
 from tdyn.params import CLASS_RANGES, load_vehicle, read_toml
 

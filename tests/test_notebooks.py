@@ -31,7 +31,6 @@ def test_notebook_runs_top_to_bottom(path, tmp_path, monkeypatch):
 
     monkeypatch.setenv("TDYN_NOTEBOOK_QUICK", "1")
     monkeypatch.setenv("TDYN_NOTEBOOK_OUT", str(tmp_path))
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     nb = nbformat.read(path, as_version=4)
     client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
                                      resources={"metadata": {"path": str(path.parent)}})

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import reference_vehicle
-from identify import parameters as prm
+from tdyn.identify import parameters as prm
 from tdyn.params import CLASS_RANGES
 
 

@@ -55,10 +55,9 @@ def device_runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("devices")
     procs = {}
     for n, chunk in SUBPROCESS_RUNS:
-        env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}",
-               "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+        env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}"}
         procs[n] = subprocess.Popen([sys.executable, "-m", "tdyn", "sweep", str(VEHICLE), *DRIFT, "--chunk", str(chunk),
-                                     "--out", str(base / f"d{n}")], env=env, cwd=ROOT, stdout=subprocess.PIPE,
+                                     "--out", str(base / f"d{n}")], env=env, cwd=base, stdout=subprocess.PIPE,
                                     stderr=subprocess.PIPE, text=True)
     yield procs, base
     for p in procs.values():

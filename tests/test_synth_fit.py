@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from identify import dataset, synth
-from identify.job import FitConfig, fit
+from tdyn.identify import dataset, synth
+from tdyn.identify.job import FitConfig, fit
 from tdyn import cli
 
 VEHICLE = ROOT / "data/ewh35/vehicle.toml"
@@ -89,7 +89,7 @@ def test_noise_free_time_series_fit_recovers_the_truth(clean, tmp_path):
 
 
 def _fit_cmd(folder, out, *extra):
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = dict(os.environ)
     return [sys.executable, "-m", "tdyn", "fit", str(folder), "--free", *FREE, "--out", str(out), *extra], env
 
 
