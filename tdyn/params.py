@@ -29,7 +29,16 @@ Array = jax.Array
 
 
 class ParamError(ValueError):
-    """A vehicle file or override that cannot be used; the message is one line for the user."""
+    """A vehicle file, override or argument that cannot be used; the message is one line for the user.
+
+    The library names fields and its own arguments, never command-line flags: `argument` is the name
+    of the library argument at fault ("grid", "overrides", "outputs", ...) and `detail` the rest, so
+    an entry point can put its own flag in front of the detail (the CLI writes `--grid <detail>`).
+    """
+
+    def __init__(self, detail: str, argument: str | None = None):
+        super().__init__(f"{argument} {detail}" if argument else detail)
+        self.detail, self.argument = detail, argument
 
 
 def pytree_dataclass(cls):
