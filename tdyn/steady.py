@@ -32,7 +32,8 @@ from tdyn import ground, loads, tire
 from tdyn.vehicle import State, derivative, drive_source, initial_state
 
 NEWTON_ITERATIONS = 30
-CONVERGED = 1e-12  # relative Newton correction max_i |dz_i| / max(|z_i|, 1) at which a root is accepted
+CONVERGED = 1e-12  # relative Newton correction max_i |dz_i| / max(|z_i|, 1) at which the iteration stops
+ACCEPTED = 1e-9  # a steady state whose further correction is below this is reported converged
 PTC_ITERATIONS = 200
 PTC_DT0_S = 1e-3  # first pseudo-time step [s], short against the wheel-spin time constants
 STEP_LENGTHS = 2.0 ** -np.arange(12)  # damping factors tried at each iteration, all in parallel (numpy: no
@@ -168,14 +169,16 @@ def _steady(params: VehicleParams, inputs: Inputs):
     z = jax.lax.custom_root(f, z0, solve, _tangent_solve)
     state = State(pose=pose, dyn=unravel(z))
     _, _, outputs = derivative(params, state, inputs)
-    outputs = {**outputs, "steady_residual": jax.lax.stop_gradient(correction_size(f, z))}
-    return state, outputs
+    residual = jax.lax.stop_gradient(correction_size(f, z))
+    converged = (residual < ACCEPTED).astype(residual.dtype)
+    return state, {**outputs, "steady_residual": residual, "steady_converged": converged}
 
 
 steady_state = jax.jit(_steady)
 steady_state.__doc__ = """Steady operating point for constant inputs (one instant, no time axis).
 
 Returns (state, outputs): outputs as logged by a rollout, plus "steady_residual", the size of a
-further Newton correction relative to each state (max_i |dz_i| / max(|z_i|, 1)): below 1e-9 when
-converged. Differentiable in params by the implicit-function theorem.
+further Newton correction relative to each state (max_i |dz_i| / max(|z_i|, 1)), and
+"steady_converged", 1.0 where that is below ACCEPTED (1e-9), else 0.0: callers test the flag, not the
+residual. Differentiable in params by the implicit-function theorem.
 """

@@ -115,9 +115,8 @@ def evaluate(params: VehicleParams) -> dict[str, dict[str, float]]:
     batch, inputs = _batch(params, rows)
     _, out = jax.vmap(steady.steady_state)(batch, inputs)
     out = jax.device_get(out)
-    worst = float(np.max(out["steady_residual"]))
-    if not worst < 1e-6:
-        raise RuntimeError(f"a steady state of the study did not converge (residual {worst:.3g})")
+    if not np.all(out["steady_converged"] > 0):
+        raise RuntimeError(f"a steady state of the study did not converge (residual {np.max(out['steady_residual']):.3g})")
     keys = (*T, "windup_power_W", "vehicle_speed_mps")
     table = {lab: {k: float(out[k][i]) for k in keys} for i, (lab, _, _) in enumerate(rows)}
     for a, dev in zip(LAR, lar_drift(params)):
