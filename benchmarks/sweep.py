@@ -141,7 +141,7 @@ def scipy_steady(params, result, m: int) -> dict:
 
     names = [a.name for a in result.axes]
     # The sweep's own command for a straight steady run (the grid has no scenario fields).
-    u = sweep._command(sweep.Plan(kind="steady", vehicle=(), scenario=(), outputs=(), steering=False), params,
+    u = sweep.command(sweep.Plan(kind="steady", vehicle=(), scenario=(), outputs=(), steering=False), params,
                        np.zeros(0), 0.0)
 
     def point(x):

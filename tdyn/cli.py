@@ -280,13 +280,25 @@ Exit status 1 when some points did not converge or came out non-finite (they sta
 """
 
 
-def _import_mjx():
-    """tdyn.mjx, or a CliError with the install line when MuJoCo MJX is missing."""
+# Library arguments whose flag is not "--" + the argument with dashes (ParamError.argument -> flag).
+FLAGS = {"terrain": "--road-amplitude-m", "convention": "--radius-convention"}
+
+
+def _flagged(err: ParamError) -> ParamError | CliError:
+    """A library error about an argument as the command line's: its flag in front of the detail."""
+    if not err.argument:
+        return err
+    return CliError(f"{FLAGS.get(err.argument, '--' + err.argument.replace('_', '-'))} {err.detail}")
+
+
+def _backend(args, **options):
+    """The --backend of args with its options; a CliError with the install line when MuJoCo MJX is missing."""
+    from tdyn import backend
+
     try:
-        from tdyn import mjx
+        return backend.by_name(args.backend, **options)
     except ImportError as err:
         raise CliError(str(err)) from None
-    return mjx
 
 
 def cmd_sweep(args) -> int:
@@ -295,65 +307,31 @@ def cmd_sweep(args) -> int:
     from tdyn import files, sweep
 
     params = _load(args)
-    if args.backend == "mjx":
-        _import_mjx()
-    axes = [sweep.parse_grid(g) for g in args.grid]
-    if args.distance_m is not None and (args.steady or args.protocol != "straight"):
-        raise CliError("--distance-m applies to straight rollouts (no --steady, --protocol straight)")
     devices = jax.devices()
-    n = math.prod(len(a.values) for a in axes)
-    header = (f"sweeping {n} design points ({' x '.join(f'{a.name} [{len(a.values)}]' for a in axes)}), "
-              f"{'steady states' if args.steady else args.protocol + ' rollouts'}"
-              f"{', with sensitivities' if args.grad else ''}, drive {params.driveline.drive}, {args.backend} backend, "
-              f"on {len(devices)} "
-              f"{devices[0].platform} device(s); the first chunk includes the compile")
     try:
-        result = sweep.run(params, axes, args.steady, args.protocol, outputs=args.outputs, grad=args.grad,
-                           duration_s=args.duration_s, distance_m=args.distance_m,
-                           convention=args.radius_convention, chunk=args.chunk, devices=devices,
-                           progress=sweep.Progress(n, header=header), backend=args.backend)
-    except ValueError as err:
-        if isinstance(err, ParamError):
-            raise
-        raise CliError(str(err)) from None
+        axes = [sweep.parse_grid(g) for g in args.grid]
+        prepared = sweep.prepare(params, axes, args.steady, args.protocol, args.outputs, args.grad, args.duration_s,
+                                 args.distance_m, args.radius_convention, args.chunk, _backend(args))
+    except ParamError as err:
+        raise _flagged(err) from None
+    print(f"sweeping {prepared.n} design points ({' x '.join(f'{a.name} [{len(a.values)}]' for a in axes)}), "
+          f"{'steady states' if args.steady else args.protocol + ' rollouts'}{', with sensitivities' if args.grad else ''}"
+          f", drive {params.driveline.drive}, {args.backend} backend, on {len(devices)} {devices[0].platform} "
+          "device(s); the first chunk includes the compile", file=sys.stderr, flush=True)
+    result = sweep.evaluate(prepared, devices, progress=True)
+    summary = sweep.summary(result, str(args.vehicle), params.driveline.drive)
     out = Path(args.out)
-    failed = _failed_points(result)
-    summary = {"vehicle": str(args.vehicle), "kind": result.kind, "protocol": args.protocol, "drive": params.driveline.drive,
-               "backend": args.backend,
-               "points": result.n, "grid": {a.name: list(a.values) for a in axes},
-               "outputs": list(result.outputs), "wall_s": result.wall_s, "points_per_s": result.n / result.wall_s,
-               "devices": result.devices, "chunk": result.chunk, "failed_points": failed,
-               "ranges": {k: [float(np.nanmin(result.columns[k])), float(np.nanmax(result.columns[k]))]
-                          for k in result.outputs if np.any(np.isfinite(result.columns[k]))}}
-    if args.grad:
-        summary["sensitivity"] = {k: [{"field": f, "mean_abs_derivative_times_span": v} for f, v in ranked]
-                                  for k, ranked in sweep.sensitivity_ranking(result).items()}
     if jax.process_index() == 0:
         made = sweep.write(out, result)
         files.write_json(out / "summary.json", summary)
-        for k in result.outputs:
-            if k in PLOTTED and np.any(np.isfinite(result.columns[k])):
-                sweep.figure(out / f"{k}.png", result, k)
+        sweep.write_figures(out, result)
     _print_sweep(result, summary)
-    if failed:
-        print(f"tdyn: {failed} of {result.n} design points did not converge or are non-finite "
-              "(kept in the table; see steady_residual)", file=sys.stderr)
+    if summary["failed_points"]:
+        print(f"tdyn: {summary['failed_points']} of {result.n} design points did not converge or are non-finite "
+              "(kept in the table; see steady_converged)", file=sys.stderr)
         return 1
     print(f"wrote {out}/ ({', '.join(made)}, summary.json, figures)")
     return 0
-
-
-PLOTTED = ("front_axle_torque_Nm", "rear_axle_torque_Nm", "front_share", "windup_power_W", "lateral_deviation_m")
-
-
-def _failed_points(result) -> int:
-    from tdyn import sweep
-
-    vals = np.stack([result.columns[k] for k in result.outputs], axis=1)
-    bad = ~np.all(np.isfinite(vals), axis=1)
-    if "steady_residual" in result.columns:
-        bad |= ~(result.columns["steady_residual"] < sweep.CONVERGED)
-    return int(np.sum(bad))
 
 
 def _print_sweep(result, summary) -> None:

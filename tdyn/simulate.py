@@ -11,7 +11,8 @@ fixed points are exactly those of f (steady outputs do not depend on dt). The po
 which no force depends on, follows from the new velocities (semi-implicit Euler).
 
 `rollout(params, state0, inputs)` is jitted once per shape; parameter values are traced, so new
-values do not recompile. Batch it with `jax.vmap` at the call site (see `batch_rollout`).
+values do not recompile. Batch it with `jax.vmap` at the call site (see `batch_rollout`). It is the
+planar kernel behind `tdyn.backend.Planar`, whose `(state0, step)` stepper is this module's `step`.
 """
 
 from __future__ import annotations
@@ -143,13 +144,17 @@ def _step_jvp(primals, tangents):
                    (state.pose, z0 + dz, h, outputs), (d_state.pose, d_z1, dh, d_outputs))
 
 
-def _rollout(params: VehicleParams, state0: State, inputs: Inputs, checkpoint_steps: int | None = None):
-    def body(state, u):
-        return step(params, state, u)
-
+def scan(body, state0, inputs, checkpoint_steps: int | None = None):
+    """jax.lax.scan of body(state, u) -> (state, outputs) over inputs with a leading time axis [N];
+    with checkpoint_steps, in segments of that many steps under jax.checkpoint (`_segmented_scan`).
+    The rollout of either backend (tdyn.backend.rollout) and of the planar kernel (`rollout`)."""
     if checkpoint_steps is None:
         return jax.lax.scan(body, state0, inputs)
     return _segmented_scan(body, state0, inputs, checkpoint_steps)
+
+
+def _rollout(params: VehicleParams, state0: State, inputs: Inputs, checkpoint_steps: int | None = None):
+    return scan(functools.partial(step, params), state0, inputs, checkpoint_steps)
 
 
 def _segmented_scan(body, state0, inputs, segment: int):
@@ -217,7 +222,3 @@ def lateral_deviation(outputs: dict, distance_m: float) -> float:
         raise ValueError(f"the run covered {float(s):.1f} m, less than the {distance_m:g} m asked for")
     return float(dev)
 
-
-def final_values(outputs: dict, window: int = 1) -> dict:
-    """The mean of the last `window` samples of each output (the end of a rollout)."""
-    return {k: jnp.mean(v[-window:], axis=0) for k, v in outputs.items()}

@@ -103,10 +103,10 @@ def test_parse_range_list_and_choices():
     (["--grid", "body.cog_x_m"], ["FIELD=start:stop:n"]),
     (["--grid", "body.cog_x_m=1,2", "--grid", "body.cog_x_m=1.5"], ["given twice"]),
     (["--protocol", "fws", "--grid", "steer.radius_m=1.5"], ["steer.radius_m=1.5", "too tight", "1.9"]),
-    (["--grid", "steer.radius_m=6.6"], ["--protocol fws|4ws"]),
+    (["--grid", "steer.radius_m=6.6"], ["--grid steer.radius_m", "protocol fws|4ws"]),
     (["--protocol", "4ws", "--grid", "body.cog_x_m=1.2"], ["steer.radius_m"]),
     (["--protocol", "fws", "--grid", "steer.mode=fws,4ws", "--grid", "steer.radius_m=6.6"], ["both set"]),
-    (["--grid", "sim.dt_s=0.002,0.004"], ["sim.dt_s", "--set sim.dt_s"]),
+    (["--grid", "sim.dt_s=0.002,0.004"], ["--grid sim.dt_s", "set sim.dt_s in the vehicle"]),
     (["--protocol", "fws", "--grid", "steer.radius_m=6.6", "--grid", "scenario.grade_pct=5"], ["steering cycle"]),
     (["--grid", "hydraulics.motor_shift_down_Pa=5e6,1.2e7"], ["motor_shift_down_Pa = 1.2e+07", "chatters"]),
     (["--grid", "scenario.pedal=1.5"], ["scenario.pedal=1.5", "[0, 1]"]),
@@ -126,7 +126,7 @@ def test_bad_grid_exits_2_with_one_line_and_writes_nothing(args, texts, tmp_path
 def test_library_refuses_with_param_error():
     with pytest.raises(ParamError, match="outside the valid range"):
         sweep.axis("ground.phi_deg", [30.0, 61.0])
-    with pytest.raises(ParamError, match="--grad needs a numeric"):
+    with pytest.raises(ParamError, match="grad needs a numeric"):
         sweep.run(SPEED, [sweep.axis("driveline.axle_diff", ["nospin"])], grad=True)
 
 
@@ -155,7 +155,7 @@ def test_turn_table_physics_and_files(turns_in_process):
     for f in ("front_axle_torque_Nm", "rear_axle_torque_Nm", "front_share", "windup_power_W"):
         assert (out / f"{f}.png").stat().st_size > 10_000
     assert "18 design points" in stdout and "points/s" in stdout and "moves most with" in stdout
-    assert "18/18 points" in stderr
+    assert "18/18" in stderr and "sweeping 18 design points" in stderr
 
 
 def test_grad_columns_match_finite_differences_of_the_sweep(turns_in_process):

@@ -38,7 +38,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from tdyn import loads, simulate, smooth, vehicle
+from tdyn import backend, loads, simulate, smooth, vehicle
 from tdyn import tire as tr
 from tdyn import driveline as dl
 from tdyn.mjx import _mujoco, terrain as terrain_mod
@@ -193,7 +193,7 @@ def initial_state(params: VehicleParams, inputs0: Inputs, terrain=None) -> State
 def stepper(params: VehicleParams, inputs0: Inputs, terrain, substeps: int):
     """(state at rest, sample step): step(state, u) -> (state, outputs) advances one logged sample of
     params.sim.dt_s in `substeps` MJX steps under inputs u, logging the outputs of its first sub-step.
-    The step is wrapped in jax.checkpoint; scan it over the samples (rollout does, and tdyn.sweep)."""
+    The step is wrapped in jax.checkpoint; scan it over the samples (tdyn.backend.MJX is this stepper)."""
     _, mx, layout = mdl.base(params.body.added_mass_kg.shape[-1])
     h = params.sim.dt_s / substeps
     mx = mdl.parametrise(mx, layout, params, h)
@@ -212,31 +212,23 @@ def stepper(params: VehicleParams, inputs0: Inputs, terrain, substeps: int):
     return initial_state(params, inputs0, terrain), sample
 
 
-def _rollout(params: VehicleParams, inputs: Inputs, terrain, substeps: int):
-    state0, sample = stepper(params, jax.tree.map(lambda a: a[0], inputs), terrain, substeps)
-    return jax.lax.scan(sample, state0, inputs)
-
-
-_jit_rollout = jax.jit(_rollout, static_argnames="substeps")
-
-
 def rollout(params: VehicleParams, inputs: Inputs, terrain=None, substeps: int | None = None):
-    """Roll the 3D vehicle out from rest over inputs with a leading time axis [N] (scenario.py).
+    """Roll the 3D vehicle out from rest over inputs with a leading time axis [N] (scenario.py):
+    tdyn.backend.rollout on backend.MJX(terrain, substeps).
 
     terrain: a terrain.Terrain (default flat; the grade comes from inputs.grade_rad); substeps: MJX
     steps per logged step (default: steps of at most 0.5 ms). Returns (final State3D, outputs), the
     outputs stacked over time like tdyn.simulate.rollout's ([N] or [N, 4]), logged at k*dt. Jitted;
-    parameter values are traced (no recompile), so jax.jacfwd and jax.grad work through it.
+    parameter and terrain values are traced (no recompile), so jax.jacfwd and jax.grad work through it.
     """
     terrain = terrain_mod.flat() if terrain is None else terrain
-    if substeps is None:
-        substeps = default_substeps(float(params.sim.dt_s))
-    return _jit_rollout(params, inputs, terrain, substeps=substeps)
+    return backend.rollout(backend.MJX(terrain, substeps), params, inputs)
 
 
 @functools.lru_cache(maxsize=None)
 def _batched(in_axes, substeps):
-    return jax.jit(jax.vmap(functools.partial(_rollout, substeps=substeps), in_axes=in_axes))
+    one = lambda params, inputs, terrain: rollout(params, inputs, terrain, substeps)
+    return jax.jit(jax.vmap(one, in_axes=in_axes))
 
 
 def batch_rollout(params: VehicleParams, inputs: Inputs, terrain=None, in_axes=(0, None, None),

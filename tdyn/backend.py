@@ -1,0 +1,141 @@
+"""The two models behind one interface: the planar model (docs/model.md §3.7) and the 3D model on
+MuJoCo MJX (docs/model.md §3.9).
+
+A backend is a small frozen, hashable description of a model (it can sit in a static jit argument,
+or in a sweep's Plan) with
+- `name`: "planar" or "mjx" (NAMES);
+- `steady`: whether it can solve steady states (tdyn.steady solves the planar model only);
+- `stepper(params, inputs0) -> (state0, step)`: the state at rest for the inputs of the first
+  instant, and `step(state, u) -> (state, outputs)`, which advances one logged sample of
+  params.sim.dt_s under the inputs u and returns the outputs at its start (time k dt for sample k).
+  Planar: vehicle.initial_state and simulate.step (its exact-tangent custom_jvp Rosenbrock step);
+  MJX: tdyn.mjx.dynamics.stepper on its terrain, in `substeps` MJX steps per sample;
+- `at_dt(dt_s)`: the backend with its defaults that follow the time step filled in (MJX substeps).
+
+`rollout(backend, params, inputs, state0=None)` scans the stepper over inputs [N] (jitted, one
+compile per backend kind and shape; parameter and terrain values are traced). Backends are pytrees
+too (the MJX terrain is a leaf), so a rollout can be vmapped over terrains. `by_name(name, **options)`
+builds one for an entry point; the 3D backend imports MuJoCo only when it is asked for.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import jax
+import numpy as np
+
+from tdyn import simulate
+from tdyn.params import ParamError, VehicleParams
+from tdyn.scenario import Inputs
+from tdyn.vehicle import initial_state
+
+NAMES = ("planar", "mjx")
+
+
+@dataclass(frozen=True)
+class Planar:
+    """The planar model: body in the ground plane, quasi-static load transfer (docs/model.md §3)."""
+
+    name: ClassVar[str] = "planar"
+    steady: ClassVar[bool] = True
+
+    def at_dt(self, dt_s: float) -> Planar:
+        return self
+
+    def stepper(self, params: VehicleParams, inputs0: Inputs):
+        """(vehicle.initial_state at rest, simulate.step of params)."""
+        return initial_state(params, inputs0), functools.partial(simulate.step, params)
+
+
+@dataclass(frozen=True, eq=False)
+class MJX:
+    """The 3D model (tdyn.mjx): roll, pitch and tire vertical dynamics on a terrain.
+
+    - terrain: a tdyn.mjx.terrain.Terrain (None: flat ground; grades come from the inputs).
+    - substeps: MJX steps per logged sample (None: steps of at most dynamics.MAX_SUBSTEP_S, set by at_dt).
+    Equal (and hashed) by value, so the terrain must be concrete where a backend is a static argument.
+    """
+
+    terrain: Any = None
+    substeps: int | None = None
+    name: ClassVar[str] = "mjx"
+    steady: ClassVar[bool] = False
+
+    def at_dt(self, dt_s: float) -> MJX:
+        if self.substeps is not None:
+            return self
+        from tdyn.mjx import dynamics
+
+        return dataclasses.replace(self, substeps=dynamics.default_substeps(float(dt_s)))
+
+    def stepper(self, params: VehicleParams, inputs0: Inputs):
+        """tdyn.mjx.dynamics.stepper on this terrain; substeps must be set (at_dt)."""
+        from tdyn.mjx import dynamics, terrain
+
+        if self.substeps is None:
+            raise ValueError("MJX.stepper needs substeps; take backend.at_dt(dt_s) first")
+        ground = terrain.flat() if self.terrain is None else self.terrain
+        return dynamics.stepper(params, inputs0, ground, self.substeps)
+
+    def _key(self):
+        leaves = None if self.terrain is None else tuple(
+            (np.shape(a), tuple(np.ravel(a).tolist())) for a in jax.tree.leaves(self.terrain))
+        return self.substeps, leaves
+
+    def __eq__(self, other) -> bool:
+        return type(other) is MJX and self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+
+Backend = Planar | MJX
+jax.tree_util.register_dataclass(Planar, data_fields=[], meta_fields=[])
+jax.tree_util.register_dataclass(MJX, data_fields=["terrain"], meta_fields=["substeps"])
+
+
+def by_name(name: str, **options) -> Backend:
+    """The backend called name (NAMES) with its options (MJX: terrain, substeps). ParamError for an
+    unknown name (argument "backend") or an option the backend does not take (argument: the option);
+    ImportError with the install line when the 3D backend is asked for and MuJoCo MJX is missing."""
+    kinds = {"planar": Planar, "mjx": MJX}
+    if name not in kinds:
+        raise ParamError(f"{name!r}: unknown; known: {', '.join(NAMES)}", argument="backend")
+    known = {f.name for f in dataclasses.fields(kinds[name])}
+    for key in options:
+        if key not in known:
+            raise ParamError(f"needs the 3D model (the mjx backend), not the {name} one", argument=key)
+    if kinds[name] is MJX:
+        from tdyn.mjx import _mujoco
+
+        _mujoco.load()
+    return kinds[name](**options)
+
+
+@functools.partial(jax.jit, static_argnames="checkpoint_steps")
+def _rollout(backend: Backend, params: VehicleParams, inputs: Inputs, state0, checkpoint_steps: int | None):
+    start, step = backend.stepper(params, jax.tree.map(lambda a: a[0], inputs))
+    return simulate.scan(step, start if state0 is None else state0, inputs, checkpoint_steps)
+
+
+def rollout(backend: Backend, params: VehicleParams, inputs: Inputs, state0=None,
+            checkpoint_steps: int | None = None):
+    """Roll the vehicle out on backend over inputs with a leading time axis [N] (scenario.py).
+
+    state0: the start (default: the backend's state at rest for the first inputs). checkpoint_steps
+    (static): scan in jax.checkpoint segments of that many steps, for reverse mode through long
+    horizons (the values are the same). Returns (final state, outputs), every output stacked over
+    time ([N] or [N, 4]), logged at k dt. The MJX substeps default from params.sim.dt_s, which must
+    then be concrete (pass MJX(substeps=...) to roll out inside a transformation over dt).
+    """
+    return _rollout(backend.at_dt(params.sim.dt_s), params, inputs, state0, checkpoint_steps=checkpoint_steps)
+
+
+def channels(backend: Backend, params: VehicleParams, inputs0: Inputs) -> dict[str, jax.ShapeDtypeStruct]:
+    """The output channels of one step of backend (name -> shape and dtype), without running it."""
+    state0, step = backend.at_dt(params.sim.dt_s).stepper(params, inputs0)
+    return jax.eval_shape(lambda: step(state0, inputs0)[1])
