@@ -1,31 +1,41 @@
-"""Figures a test engineer looks at: axle torques, speeds, slips and loads over time; steady bars."""
+"""Figures a test engineer looks at: axle torques, speeds, slips and loads over time; steady bars;
+one output of a design sweep over its grid.
+
+Figures are matplotlib.figure.Figure objects drawn through the Agg canvas (FigureCanvasAgg), so
+importing this module selects no global matplotlib backend and opens no window.
+"""
 
 from __future__ import annotations
 
 import io
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from tdyn.files import atomic_write_bytes
+from tdyn.loads import WHEELS
 
-from tdyn.files import atomic_write_bytes  # noqa: E402
-from tdyn.loads import WHEELS  # noqa: E402
+
+def subplots(nrows: int = 1, ncols: int = 1, figsize=None, **kwargs):
+    """(figure, axes) like matplotlib.pyplot.subplots, for a figure that `save` writes."""
+    fig = Figure(figsize=figsize, layout=kwargs.pop("layout", None))
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, **kwargs)
 
 
 def save(fig, path: str | Path) -> None:
+    """Write fig as a PNG (120 dpi, tight), atomically."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
-    plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
 
 
 def timeseries(path: str | Path, time_s, outputs: dict, title: str) -> None:
     """Four panels: front/rear axle torque, vehicle speed, wheel slips, wheel loads."""
     t = np.asarray(time_s)
-    fig, ax = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    fig, ax = subplots(4, 1, figsize=(9, 10), sharex=True)
     ax[0].plot(t, outputs["front_axle_torque_Nm"], label="front axle (measured channel)")
     ax[0].plot(t, outputs["rear_axle_torque_Nm"], label="rear axle")
     ax[0].plot(t, np.asarray(outputs["front_axle_torque_Nm"]) + np.asarray(outputs["rear_axle_torque_Nm"]),
@@ -48,7 +58,7 @@ def timeseries(path: str | Path, time_s, outputs: dict, title: str) -> None:
 
 def steady_bars(path: str | Path, values: dict, title: str) -> None:
     """Per-wheel torque, slip and load of a steady operating point, as bars."""
-    fig, ax = plt.subplots(1, 3, figsize=(12, 3.8))
+    fig, ax = subplots(1, 3, figsize=(12, 3.8))
     x = np.arange(4)
     panels = [("wheel_torque_Nm", 1.0, "wheel torque [N m]"), ("wheel_slip", 100.0, "longitudinal slip [%]"),
               ("wheel_load_N", 1e-3, "wheel load [kN]")]
@@ -67,7 +77,7 @@ def hydraulics(path: str | Path, time_s, outputs: dict, title: str, levels: dict
     settings in `levels`, name -> Pa, as dashed lines), relief flow, motor torque and speed, axle torques."""
     t = np.asarray(time_s)
     o = {k: np.asarray(v) for k, v in outputs.items()}
-    fig, ax = plt.subplots(3, 2, figsize=(12, 9), sharex=True)
+    fig, ax = subplots(3, 2, figsize=(12, 9), sharex=True)
     ax[0, 0].plot(t, o["engine_speed_rpm"])
     ax[0, 0].set_ylabel("engine speed [rpm]")
     ax[0, 1].plot(t, o["pump_displacement_m3"] * 1e6, label="pump")
@@ -95,68 +105,85 @@ def hydraulics(path: str | Path, time_s, outputs: dict, title: str, levels: dict
     save(fig, path)
 
 
+def _panels(axes: list, max_panels: int) -> tuple[list, list, str]:
+    """(axes beyond the first two, their value combinations, one per panel, and a note on the title
+    when there are more than max_panels: the rest held at their first value)."""
+    rest = axes[2:]
+    combos = [()]
+    for a in rest:
+        combos = [c + (v,) for c in combos for v in a.values]
+    if len(combos) <= max_panels:
+        return rest, combos, ""
+    if len(rest) > 1:
+        return rest, [c for c in combos if c[1:] == combos[0][1:]][:max_panels], " (further axes held at their first value)"
+    return rest, combos[:max_panels], f" (first {max_panels} values)"
+
+
+def _label(name: str, v) -> str:
+    return f"{name} = {v}" if isinstance(v, str) else f"{name} = {v:g}"
+
+
+def _heatmap(fig, a, x_axis, second, columns, y, sel, output, scale) -> None:
+    """y over the first two numeric axes of the points sel, as a colour map on one scale."""
+    xs = np.asarray(x_axis.values)
+    grid = np.full((len(second.values), len(xs)), np.nan)
+    for i, xv in enumerate(xs):
+        for j, sv in enumerate(second.values):
+            m = sel & (np.asarray(columns[x_axis.name]) == xv) & (np.asarray(columns[second.name]) == sv)
+            if m.any():
+                grid[j, i] = y[m][0]
+    im = a.pcolormesh(xs, np.asarray(second.values), grid, shading="nearest", cmap="viridis",
+                      vmin=scale[0], vmax=scale[1])
+    fig.colorbar(im, ax=a, label=output)
+    a.set_ylabel(second.name)
+
+
+def _lines(a, x_axis, second, columns, y, sel, output) -> None:
+    """y over the first axis of the points sel, one line per value of the second axis."""
+    xs = np.asarray(x_axis.values)
+    xpos = xs if x_axis.numeric else np.arange(len(xs))
+    for sv in second.values if second is not None else [None]:
+        m = sel if sv is None else sel & (np.asarray(columns[second.name]) == sv)
+        order = [np.flatnonzero(m & (np.asarray(columns[x_axis.name]) == xv))[:1] for xv in xs]
+        a.plot(xpos, [y[o[0]] if o.size else np.nan for o in order], "o-", ms=3,
+               label=None if sv is None else _label(second.name, sv))
+    a.set_ylabel(output)
+    if second is not None:
+        a.legend(fontsize=7)
+    a.axhline(0.0, color="k", lw=0.5)
+    if not x_axis.numeric:
+        a.set_xticks(xpos, xs)
+
+
 def sweep_figure(path: str | Path, axes: list, columns: dict, output: str, max_panels: int = 12) -> None:
     """One output of a design sweep (tdyn.sweep) over its grid axes [each: .name, .values].
 
     The first axis is the x axis. A second axis with at most 8 values gives one line per value; with
     more, and both axes numeric, a heatmap of the first two. The remaining axes give one panel per
     combination (at most max_panels; beyond that the rest are held at their first value, as the
-    title says)."""
-    names = [a.name for a in axes]
+    title says). Every heatmap panel shares one colour scale."""
     y = np.asarray(columns[output], dtype=float)
     x_axis = axes[0]
     second = axes[1] if len(axes) > 1 else None
     heat = second is not None and len(second.values) > 8 and x_axis.numeric and second.numeric
     finite = y[np.isfinite(y)]
-    scale = (finite.min(), finite.max()) if finite.size else (None, None)  # one colour scale for every panel
-    rest = axes[2:] if second is not None else []
-    combos = [()]
-    for a in rest:
-        combos = [c + (v,) for c in combos for v in a.values]
-    held = ""
-    if len(combos) > max_panels:
-        combos = [c for c in combos if c[1:] == combos[0][1:]][:max_panels] if len(rest) > 1 else combos[:max_panels]
-        held = " (further axes held at their first value)" if len(rest) > 1 else f" (first {max_panels} values)"
+    scale = (finite.min(), finite.max()) if finite.size else (None, None)
+    rest, combos, held = _panels(axes, max_panels)
     ncol = min(3, len(combos))
     nrow = -(-len(combos) // ncol)
-    fig, ax = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 3.9 * nrow), squeeze=False,
-                           layout="constrained")
-    for k, combo in enumerate(combos):
-        a = ax.flat[k]
+    fig, ax = subplots(nrow, ncol, figsize=(5.2 * ncol, 3.9 * nrow), squeeze=False, layout="constrained")
+    for a, combo in zip(ax.flat, combos):
         sel = np.ones(y.size, bool)
         for r, v in zip(rest, combo):
             sel &= np.asarray(columns[r.name]) == v
-        xs = np.asarray(x_axis.values)
-        xpos = xs if x_axis.numeric else np.arange(len(xs))
         if heat:
-            grid = np.full((len(second.values), len(xs)), np.nan)
-            for i, xv in enumerate(xs):
-                for j, sv in enumerate(second.values):
-                    m = sel & (np.asarray(columns[x_axis.name]) == xv) & (np.asarray(columns[second.name]) == sv)
-                    if m.any():
-                        grid[j, i] = y[m][0]
-            im = a.pcolormesh(xs, np.asarray(second.values), grid, shading="nearest", cmap="viridis",
-                              vmin=scale[0], vmax=scale[1])
-            fig.colorbar(im, ax=a, label=output)
-            a.set_ylabel(second.name)
+            _heatmap(fig, a, x_axis, second, columns, y, sel, output, scale)
         else:
-            for j, sv in enumerate(second.values if second is not None else [None]):
-                m = sel if sv is None else sel & (np.asarray(columns[second.name]) == sv)
-                order = [np.flatnonzero(m & (np.asarray(columns[x_axis.name]) == xv))[:1] for xv in xs]
-                vals = [y[o[0]] if o.size else np.nan for o in order]
-                a.plot(xpos, vals, "o-", ms=3, label=None if sv is None else f"{second.name} = {sv:g}"
-                       if not isinstance(sv, str) else f"{second.name} = {sv}")
-            a.set_ylabel(output)
-            if second is not None:
-                a.legend(fontsize=7)
-            a.axhline(0.0, color="k", lw=0.5)
-        if not x_axis.numeric:
-            a.set_xticks(xpos, xs)
+            _lines(a, x_axis, second, columns, y, sel, output)
         a.set_xlabel(x_axis.name)
         a.grid(alpha=0.3)
-        title = ", ".join(f"{r.name} = {v:g}" if not isinstance(v, str) else f"{r.name} = {v}" for r, v in zip(rest, combo))
-        a.set_title(title, fontsize=9)
+        a.set_title(", ".join(_label(r.name, v) for r, v in zip(rest, combo)), fontsize=9)
     for a in list(ax.flat)[len(combos):]:
         a.set_visible(False)
-    fig.suptitle(f"{output} over {' x '.join(names)}{held}")
+    fig.suptitle(f"{output} over {' x '.join(a.name for a in axes)}{held}")
     save(fig, path)

@@ -172,12 +172,11 @@ def figures(results: dict, pub: dict, out: Path) -> list[str]:
     """One figure per section (PNG), published points marked; returns the file names."""
     from tdyn import plots
 
-    plt = plots.plt
     names = [n for n in VARIANTS if n in results]  # the variants evaluated, the machine first
     base = results[names[0]]
     made = []
 
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, ax = plots.subplots(1, 2, figsize=(12, 4.5))
     x = np.array(LOR) / 10
     ax[0].plot(x, [base[lor_label(a)][T[0]] for a in LOR], "o-", label="front axle (model)")
     ax[0].plot(x, [base[lor_label(a)][T[1]] for a in LOR], "s-", label="rear axle (model)")
@@ -199,7 +198,7 @@ def figures(results: dict, pub: dict, out: Path) -> list[str]:
     plots.save(fig, out / "lor_sweep.png")
     made.append("lor_sweep.png")
 
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, ax = plots.subplots(1, 2, figsize=(12, 4.5))
     x = [a / 10 for a in LAR]
     for i, name in enumerate(names):
         ax[0].plot(x, [results[name][lar_label(a)]["lateral_deviation_per_100m_m"] for a in LAR], "o-", color=f"C{i}", label=name)
@@ -216,7 +215,7 @@ def figures(results: dict, pub: dict, out: Path) -> list[str]:
     plots.save(fig, out / "lar_sweep.png")
     made.append("lar_sweep.png")
 
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, ax = plots.subplots(1, 2, figsize=(12, 4.5))
     for j, m in enumerate(steering.MODES):
         for k, (key, label) in enumerate(((T[0], "front"), (T[1], "rear"))):
             ax[0].plot(RADII_M, [base[circle_label(m, R)][key] for R in RADII_M], ["o-", "s--"][k], color=f"C{j}",
@@ -237,7 +236,7 @@ def figures(results: dict, pub: dict, out: Path) -> list[str]:
     plots.save(fig, out / "steering.png")
     made.append("steering.png")
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plots.subplots(figsize=(7, 4.5))
     labs = list(BLOCK)
     xs = np.arange(len(labs))
     ax.bar(xs - 0.2, [base[lab][T[0]] for lab in labs], 0.4, label="model")
