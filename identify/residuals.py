@@ -27,9 +27,9 @@ import numpy as np
 
 from tdyn.identify import parameters as prm
 from tdyn.identify.dataset import ADDED, Dataset, DatasetError, Run, grid
-from tdyn import scenario, simulate, steady, steering
+from tdyn import backend as tdyn_backend
+from tdyn import scenario, steady, steering
 from tdyn.params import VehicleParams, get_field, pytree_dataclass, set_field
-from tdyn.vehicle import initial_state
 
 
 def run_inputs(run: Run, params: VehicleParams, dt_s: float, n_steps: int) -> scenario.Inputs:
@@ -79,8 +79,7 @@ class Static:
     huber: float | None
     n_entries: int  # real batch entries; the batch may be padded to a multiple of the device count
     checkpoint_steps: int | None = None  # rollouts in jax.checkpoint segments (reverse mode: optax)
-    backend: str = "planar"  # "planar" (tdyn.rollout) or "mjx" (tdyn.mjx.rollout, time series only)
-    substeps: int = 1  # MJX steps per simulation step (backend "mjx")
+    backend: tdyn_backend.Backend = tdyn_backend.Planar()  # the model of the time series (substeps set: at_dt)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,11 +151,15 @@ def _entries(ds: Dataset, params: VehicleParams):
 
 
 def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True, gain: bool = False,
-          huber: float | None = None, dt_s: float | None = None, backend: str = "planar") -> Problem:
-    """The batched problem of a dataset for a vehicle and a free set; backend "mjx" rolls the time
-    series out on the 3D model (tdyn.mjx) instead of the planar one."""
-    if backend == "mjx" and ds.runs[0].steady:
-        raise DatasetError(f"{ds.root}: steady runs are planar steady states; the mjx backend fits time series only")
+          huber: float | None = None, dt_s: float | None = None,
+          backend: tdyn_backend.Backend | str = tdyn_backend.Planar()) -> Problem:
+    """The batched problem of a dataset for a vehicle and a free set; the time series roll out on
+    backend (a tdyn.backend object, or its name), steady runs need one that solves steady states."""
+    if isinstance(backend, str):
+        backend = tdyn_backend.by_name(backend)
+    if ds.runs[0].steady and not backend.steady:
+        raise DatasetError(f"{ds.root}: steady runs are planar steady states; the {backend.name} backend fits "
+                           "time series only")
     entries = _entries(ds, params)
     n_real = len(entries)
     devices = jax.devices()
@@ -203,13 +206,8 @@ def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True,
     inputs = jax.tree.map(lambda *a: jnp.stack(a), *inputs)
     arrays = _shard(Arrays(batch, inputs, jnp.asarray(cond_value), jnp.asarray(cond_active), jnp.asarray(data),
                            jnp.asarray(mask)), devices)
-    substeps = 1
-    if backend == "mjx":
-        from tdyn.mjx import dynamics
-
-        substeps = dynamics.default_substeps(dt)
     static = Static(tuple(free), steady_kind, ds.targets, bool(offsets), bool(gain), float(ds.sigma_Nm), huber, n_real,
-                    backend=backend, substeps=substeps)
+                    backend=backend.at_dt(dt))
     return Problem(ds, params, static, arrays, tuple(e[0] for e in entries[:n_real]), t, dt)
 
 
@@ -236,13 +234,7 @@ def _model(static: Static, theta, arrays: Arrays):
         return jnp.stack([out[c] for c in static.targets])[..., None]
 
     def one(q, u):
-        if static.backend == "mjx":
-            from tdyn import mjx as tmjx
-
-            _, out = tmjx.rollout(q, u, substeps=static.substeps)
-        else:
-            _, out = simulate.rollout(q, initial_state(q, jax.tree.map(lambda a: a[0], u)), u,
-                                      checkpoint_steps=static.checkpoint_steps)
+        _, out = tdyn_backend.rollout(static.backend, q, u, checkpoint_steps=static.checkpoint_steps)
         return jnp.stack([out[c] for c in static.targets])
 
     return jnp.swapaxes(jax.vmap(one)(p, arrays.inputs), 0, 1)

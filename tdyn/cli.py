@@ -82,127 +82,37 @@ def _load(args):
     return load_vehicle(args.vehicle, overrides)
 
 
-def _steer_angles(args, params):
-    """Ackermann angles [4] for --protocol fws|4ws and --radius-m (zeros for the other protocols)."""
-    from tdyn import steering
+def _protocol(args):
+    """The experiment.Protocol of `tdyn simulate`'s arguments."""
+    from tdyn import experiment
 
-    if args.protocol not in steering.MODES:
-        if args.radius_m is not None:
-            raise CliError(f"--radius-m applies to --protocol fws or 4ws, not {args.protocol}")
-        return np.zeros(4)
-    if args.radius_m is None:
-        raise CliError(f"--protocol {args.protocol} needs --radius-m (the seed study's radii: 8.8, 6.6, 4.7 m)")
-    try:
-        return np.asarray(steering.angles(args.protocol, args.radius_m, float(params.body.wheelbase_m),
-                                          float(params.body.track_m), args.radius_convention))
-    except ValueError as err:
-        raise CliError(f"--radius-m: {err}") from None
+    return experiment.Protocol(args.protocol, args.carrier_speed_rad_s, args.motor_torque_Nm, args.pedal,
+                               args.grade_pct, args.radius_m, args.radius_convention, args.distance_m,
+                               args.duration_s, args.ramp_s, 0.0 if args.direct_start else args.idle_s, args.stop_s,
+                               args.motor_auto)
 
 
 def cmd_simulate(args) -> int:
-    import jax
-
-    from tdyn import files, hydraulics, plots, scenario, simulate, steady, vehicle
+    from tdyn import experiment
 
     params = _load(args)
-    drive = params.driveline.drive
-    if args.protocol in scenario.HYDROSTATIC_ONLY and drive != "hydrostatic":
-        raise CliError(f"--protocol {args.protocol} needs the hydrostatic drive (this run has drive {drive!r}; "
-                       "use --drive hydrostatic)")
-    if args.distance_m is not None and args.protocol != "straight":
-        raise CliError("--distance-m applies to --protocol straight")
-    if args.backend == "mjx" and args.steady:
-        raise CliError("--steady solves the planar model; the mjx backend rolls out only (drop --steady or use --backend planar)")
-    if args.backend == "mjx" and args.protocol in scenario.START_STEADY:
-        raise CliError(f"--protocol {args.protocol} starts from a planar steady state; the mjx backend starts from rest")
-    if args.backend == "planar" and args.road_amplitude_m > 0:
-        raise CliError("--road-amplitude-m needs the 3D model: add --backend mjx")
-    steer = _steer_angles(args, params)
-    grade = math.atan(args.grade_pct / 100.0)
-    label = (f"{Path(args.vehicle).name}, {args.protocol}" + (f" R = {args.radius_m:g} m" if args.radius_m else "")
-             + f", drive {drive}" + (", 3D (mjx)" if args.backend == "mjx" else ""))
     out = Path(args.out)
-    constant = scenario.constant(args.carrier_speed_rad_s, args.motor_torque_Nm, grade, steer_rad=steer,
-                                 pedal=args.pedal, motor_large=0.0 if args.motor_auto else 1.0)
-    if args.steady:
-        if args.protocol not in ("straight", "fws", "4ws"):
-            raise CliError(f"--steady solves a constant operating point; --protocol {args.protocol} varies in time")
-        try:
-            state, values = steady.steady_state(params, constant)
-        except ValueError as err:
-            raise CliError(f"--steady: {err}") from None
-        values = jax.device_get(values)
-        summary = {"source": "steady state (tdyn.steady)", **files.summary_values(values)}
-        if not summary["steady_residual"] < 1e-6:
-            raise CliError(f"steady state did not converge (residual {summary['steady_residual']:.3g}); "
-                           "try a rollout without --steady")
-        files.write_json(out / "summary.json", summary)
-        plots.steady_bars(out / "steady.png", values, f"steady state: {label}")
-        _print_summary(summary)
-        print(f"wrote {out}/")
-        return 0
-
-    dt = float(params.sim.dt_s)
-    duration = args.duration_s
-    if args.protocol in ("fws", "4ws"):
-        inputs = scenario.steering_cycle(dt, steer, args.carrier_speed_rad_s, args.pedal)
-        duration = inputs.grade_rad.shape[0] * dt
-    else:
-        if args.distance_m is not None:
-            try:
-                speed = float(steady.steady_state(params, constant)[1]["vehicle_speed_mps"])
-            except ValueError as err:
-                raise CliError(f"--distance-m: {err}") from None
-            if not speed > 0.05:
-                raise CliError(f"--distance-m: the commanded steady speed {speed:.3g} m/s is too low to cover a distance")
-            duration = 1.1 * args.distance_m / speed + 5.0
-        inputs = scenario.protocol(args.protocol, duration, dt, args.carrier_speed_rad_s, args.motor_torque_Nm,
-                                   args.pedal, grade, args.ramp_s, 0.0 if args.direct_start else args.idle_s,
-                                   args.stop_s, 0.0 if args.motor_auto else 1.0)
-    first = jax.tree.map(lambda a: a[0], inputs)
-    n = inputs.grade_rad.shape[0]
-    print(f"simulating {duration:g} s at dt = {dt * 1e3:g} ms ({n} steps, {args.backend} backend) ...", file=sys.stderr,
-          flush=True)
-    t0 = time.perf_counter()
-    if args.backend == "mjx":
-        tmjx = _import_mjx()
-        road = tmjx.terrain.uneven(args.road_amplitude_m, args.road_wavelength_m) if args.road_amplitude_m > 0 else None
-        _, outputs = tmjx.rollout(params, inputs, road)
-    else:
-        if args.protocol in scenario.START_STEADY:
-            state0 = steady.steady_state(params, first)[0]
+    try:
+        backend = _backend(args)
+        run = experiment.build(params, _protocol(args), backend, args.steady)
+        title = experiment.label(Path(args.vehicle).name, params, run, backend)
+        if args.steady:
+            summary = experiment.write_steady(out, experiment.solve_steady(params, run), title)
         else:
-            state0 = vehicle.initial_state(params, first)
-        _, outputs = simulate.rollout(params, state0, inputs)
-    outputs = jax.device_get(outputs)
-    print(f"done in {time.perf_counter() - t0:.1f} s (compile included)", file=sys.stderr)
-    bad = [k for k, v in outputs.items() if not np.all(np.isfinite(v))]
-    if bad:
-        raise CliError(f"the rollout produced non-finite values in {', '.join(bad)}; try a smaller --dt-s")
-    t = np.arange(n) * dt
-    if args.protocol in ("fws", "4ws"):
-        i = min(int(round(scenario.steering_cycle_circle_end_s() / dt)), n - 1)
-        summary = {"source": f"end of the circle (t = {i * dt:g} s) of the steering cycle",
-                   **files.summary_values({k: v[i] for k, v in outputs.items()})}
-    else:
-        summary = {"source": f"end of a {duration:g} s rollout", **files.summary_values({k: v[-1] for k, v in outputs.items()})}
-    summary["backend"] = args.backend
-    if args.distance_m is not None:
-        summary["lateral_deviation_m"] = simulate.lateral_deviation(outputs, args.distance_m)
-        summary["distance_m"] = args.distance_m
-    if "motor_displacement_m3" in outputs:
-        summary["motor_shifts"] = hydraulics.count_shifts(params.hydraulics, outputs["motor_displacement_m3"])
-        summary["peak_pressure_Pa"] = float(np.max(outputs["pressure_Pa"]))
-        summary["peak_front_axle_torque_Nm"] = float(np.max(outputs["front_axle_torque_Nm"]))
-    files.write_timeseries_csv(out / "timeseries.csv", t, outputs)
-    files.write_json(out / "summary.json", summary)
-    plots.timeseries(out / "timeseries.png", t, outputs, label)
-    if "pressure_Pa" in outputs:
-        h = params.hydraulics
-        levels = {"relief": h.relief_Pa, "cut-off": h.cutoff_Pa, "shift up": h.motor_shift_up_Pa,
-                  "shift down": h.motor_shift_down_Pa}
-        plots.hydraulics(out / "hydraulics.png", t, outputs, label,
-                         {k: float(v + h.boost_Pa) for k, v in levels.items()})
+            print(f"simulating {run.duration_s:g} s at dt = {float(params.sim.dt_s) * 1e3:g} ms ({run.n_steps} steps, "
+                  f"{backend.name} backend) ...", file=sys.stderr, flush=True)
+            t0 = time.perf_counter()
+            outputs = experiment.simulate(params, run, backend)
+            print(f"done in {time.perf_counter() - t0:.1f} s (compile included)", file=sys.stderr)
+            summary = experiment.summary(params, run, outputs, backend)
+            experiment.write(out, params, run, outputs, summary, title)
+    except ParamError as err:
+        raise _flagged(err) from None
     _print_summary(summary)
     print(f"wrote {out}/")
     return 0
@@ -291,11 +201,17 @@ def _flagged(err: ParamError) -> ParamError | CliError:
     return CliError(f"{FLAGS.get(err.argument, '--' + err.argument.replace('_', '-'))} {err.detail}")
 
 
-def _backend(args, **options):
-    """The --backend of args with its options; a CliError with the install line when MuJoCo MJX is missing."""
+def _backend(args):
+    """The --backend of args, on the uneven test road of --road-amplitude-m > 0 (simulate); a CliError
+    with the install line when MuJoCo MJX is missing."""
     from tdyn import backend
 
     try:
+        options = {}
+        if getattr(args, "road_amplitude_m", 0.0) > 0:
+            from tdyn.mjx import terrain
+
+            options["terrain"] = terrain.uneven(args.road_amplitude_m, args.road_wavelength_m)
         return backend.by_name(args.backend, **options)
     except ImportError as err:
         raise CliError(str(err)) from None
