@@ -7,10 +7,10 @@
 What is measured, on the reference vehicle (data/ewh35/vehicle.toml) with the prescribed-speed
 drive, driving `tdyn.scenario.straight(duration, dt, carrier_speed_rad_s=3.0, ramp_s=1.0)` from
 rest on flat ground, on JAX's default device:
-- mjx: `tdyn.mjx.rollout` at batch 1 and `tdyn.mjx.batch_rollout(params, inputs, in_axes=(0, None,
-  None))` above, the batch a design sweep of body.cog_x_m over 0.3-0.7 of the wheelbase (every
-  other parameter shared); each logged step of dt is `substeps` MJX steps (default 4 at 2 ms).
-- planar: `tdyn.rollout` / `tdyn.batch_rollout` on the same batch and inputs.
+- mjx: `tdyn.backend.rollout(MJX(), params, inputs)` at batch 1 and, above, the same vmapped over a
+  design sweep of body.cog_x_m over 0.3-0.7 of the wheelbase (every other parameter shared); each
+  logged step of dt is `substeps` MJX steps (default 4 at 2 ms).
+- planar: the same on `Planar()`, same batch and inputs.
 The first call (trace + compile + run) is timed apart from the later ones (run only, the fastest of
 as many as fit in about 2 s, at least one), each up to block_until_ready. Throughput is scenario
 steps per second: batch * N / run time with N = duration / dt logged steps (the MJX sub-steps are
@@ -78,21 +78,20 @@ def sweep(params, batch):
 
 
 def measure(backend, params, inputs, batch):
-    import tdyn
-    from tdyn import mjx as tmjx
+    """Time tdyn.backend.rollout on backend, alone (batch 1) or vmapped over a cog_x sweep."""
+    from tdyn.backend import rollout
 
-    if backend == "mjx":
-        call = (lambda: tmjx.rollout(params, inputs)[1]) if batch == 1 else (
-            lambda: tmjx.batch_rollout(sweep(params, batch), inputs, in_axes=(0, None, None))[1])
+    backend = backend.at_dt(params.sim.dt_s)
+    if batch == 1:
+        call = lambda: rollout(backend, params, inputs)[1]
     else:
-        s0 = tdyn.initial_state(params, jax.tree.map(lambda a: a[0], inputs))
-        call = (lambda: tdyn.rollout(params, s0, inputs)[1]) if batch == 1 else (
-            lambda: tdyn.batch_rollout(sweep(params, batch), s0, inputs, in_axes=(0, None, None))[1])
+        batched = jax.jit(jax.vmap(lambda p: rollout(backend, p, inputs)[1]))
+        call = lambda: batched(sweep(params, batch))
     first_s, _ = timed(call)
     run_s, calls, out = best_of(call)
     n = inputs.grade_rad.shape[0]
     front = np.asarray(out["front_axle_torque_Nm"])
-    return {"backend": backend, "batch": batch, "steps": n, "first_call_s": first_s, "run_s": run_s, "calls": calls,
+    return {"backend": backend.name, "batch": batch, "steps": n, "first_call_s": first_s, "run_s": run_s, "calls": calls,
             "steps_per_s": batch * n / run_s, "finite": bool(np.all(np.isfinite(front))),
             "front_axle_torque_end_Nm": float(front.reshape(-1, n)[0, -1])}
 
@@ -103,6 +102,7 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(ROOT))
     import tdyn
     from tdyn import scenario
+    from tdyn.backend import MJX, Planar
     from tdyn.mjx import dynamics
 
     params = tdyn.load_vehicle(VEHICLE, [("driveline.drive", "speed")])
@@ -111,14 +111,14 @@ def main(argv=None) -> int:
     device = jax.devices()[0]
     rows = []
     for batch in args.batch:
-        for backend in ("mjx", "planar"):
+        for backend in (MJX(), Planar()):
             rows.append(measure(backend, params, inputs, batch))
             r = rows[-1]
-            print(f"  {backend:<6} batch {batch:5d}: first call {r['first_call_s']:7.1f} s, run {r['run_s']:8.3f} s",
+            print(f"  {backend.name:<6} batch {batch:5d}: first call {r['first_call_s']:7.1f} s, run {r['run_s']:8.3f} s",
                   file=sys.stderr, flush=True)
-    planar = {r["batch"]: r["steps_per_s"] for r in rows if r["backend"] == "planar"}
+    planar = {r["batch"]: r["steps_per_s"] for r in rows if r["backend"] == Planar.name}
     for r in rows:
-        r["mjx_over_planar"] = r["steps_per_s"] / planar[r["batch"]] if r["backend"] == "mjx" else None
+        r["mjx_over_planar"] = r["steps_per_s"] / planar[r["batch"]] if r["backend"] == MJX.name else None
     substeps = dynamics.default_substeps(dt)
     print(f"# tdyn.mjx rollout throughput ({datetime.date.today()}, tdyn {git_revision()})\n")
     print(f"device: {device.platform} {device.device_kind} ({cpu_name() if device.platform == 'cpu' else ''}); "

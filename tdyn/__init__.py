@@ -2,10 +2,13 @@
 
 The public surface; notebooks and the CLI use only these names. Global JAX configuration (x64) is
 left to the entry point: enable it with `jax.config.update("jax_enable_x64", True)` for fitting.
-The 3D backend is the subpackage `tdyn.mjx` (`from tdyn import mjx`), which needs the optional
-MuJoCo extra (`pip install 'tdyn[mjx]'`); importing tdyn does not import it.
+Both models sit behind one interface, `tdyn.backend` (`Planar()`, `MJX(terrain=...)`, `rollout`); the
+3D one lives in the subpackage `tdyn.mjx`, which needs the optional MuJoCo extra
+(`pip install 'tdyn[mjx]'`); importing tdyn does not import it.
 """
 
+from tdyn import backend as backend
+from tdyn import experiment as experiment
 from tdyn import scenario as scenario
 from tdyn import study as study
 from tdyn import sweep as sweep

@@ -207,12 +207,12 @@ def test_cli_refuses_what_the_backend_cannot_do(tmp_path, extra, message):
 
 
 def test_sweep_on_the_mjx_backend_is_the_3d_rollout_of_each_point():
-    """tdyn.sweep with backend "mjx": each point's outputs are the 3D rollout's at the end of the run."""
+    """tdyn.sweep on the MJX backend: each point's outputs are the 3D rollout's at the end of the run."""
     from tdyn import sweep
 
     duration = 0.2
     axes = [sweep.axis("body.cog_x_m", [1.2, 1.6])]
-    res = sweep.run(REF, axes, steady=False, duration_s=duration, devices=jax.devices()[:1], backend="mjx",
+    res = sweep.run(REF, axes, steady=False, duration_s=duration, devices=jax.devices()[:1], backend=tdyn.backend.MJX(),
                     outputs=("front_axle_torque_Nm", "rear_axle_torque_Nm", "pitch_rad", "path_m"))
     u = scenario.straight(duration, DT, 3.0, pedal=0.4, motor_large=1.0)
     for i, x in enumerate((1.2, 1.6)):
@@ -220,5 +220,5 @@ def test_sweep_on_the_mjx_backend_is_the_3d_rollout_of_each_point():
         for k in ("front_axle_torque_Nm", "rear_axle_torque_Nm", "pitch_rad"):
             assert res.columns[k][i] == pytest.approx(float(out[k][-1]), rel=1e-9, abs=1e-12), k
     assert res.columns["front_axle_torque_Nm"][0] != res.columns["front_axle_torque_Nm"][1]
-    with pytest.raises(tdyn.ParamError, match="--steady solves the planar model"):
-        sweep.run(REF, axes, steady=True, backend="mjx")
+    with pytest.raises(tdyn.ParamError, match="steady solves the planar model"):
+        sweep.run(REF, axes, steady=True, backend=tdyn.backend.MJX())

@@ -10,6 +10,9 @@ smooth uneven ground. Needs the optional dependencies mujoco and mujoco-mjx (`pi
     from tdyn import mjx as tmjx
     state, outputs = tmjx.rollout(params, inputs)            # same output names as tdyn.rollout
     state, outputs = tmjx.rollout(params, inputs, tmjx.terrain.uneven())
+
+The same model behind the backend interface that the sweep, the fit and the CLI take:
+`tdyn.backend.rollout(tdyn.backend.MJX(terrain=tmjx.terrain.uneven()), params, inputs)`.
 """
 
 from tdyn.mjx import _mujoco
