@@ -2,10 +2,11 @@
 become inputs (scenario.py), which roll out on a backend (tdyn.backend) or fix a steady state
 (tdyn.steady); the run is summarised (summary.json) and written (timeseries.csv, figures).
 
-    protocol = experiment.Protocol("fws", radius_m=6.6)
-    run = experiment.build(params, protocol, backend.Planar())
-    outputs = experiment.simulate(params, run, backend.Planar())
-    experiment.write("out/fws", params, run, outputs, experiment.summary(params, run, outputs, backend.Planar()))
+    model = backend.Planar()
+    run = experiment.build(params, experiment.Protocol("fws", radius_m=6.6), model)
+    outputs = experiment.simulate(params, run, model)
+    summary = experiment.summary(params, run, outputs, model)
+    experiment.write("out/fws", params, run, outputs, summary, experiment.label("ewh35", params, run, model))
 
 Errors are ParamError naming the Protocol field at fault (argument "protocol", "radius_m",
 "distance_m", "steady"; by_name adds "terrain").
