@@ -166,3 +166,16 @@ def test_torque_drive_accelerates_with_excess_torque():
     _, out = tdyn.rollout(p, s0, u)
     v = np.asarray(out["vehicle_speed_mps"])
     assert np.all(np.isfinite(v)) and v[-1] > v[len(v) // 2] > 0.05
+
+
+def test_planar_backend_rollout_is_the_planar_kernel_bit_for_bit():
+    """tdyn.backend.rollout on Planar() scans the same step as simulate.rollout, from the same start."""
+    u = scenario.straight(1.0, float(REF.sim.dt_s), 3.0)
+    _, kernel = tdyn.rollout(REF, tdyn.initial_state(REF, jax.tree.map(lambda a: a[0], u)), u)
+    _, planar = tdyn.backend.rollout(tdyn.backend.Planar(), REF, u)
+    assert kernel.keys() == planar.keys()
+    for k in kernel:
+        np.testing.assert_array_equal(np.asarray(planar[k]), np.asarray(kernel[k]), err_msg=k)
+    assert tdyn.backend.by_name("planar") == tdyn.backend.Planar() and tdyn.backend.Planar().steady
+    with pytest.raises(tdyn.ParamError, match="needs the 3D model"):
+        tdyn.backend.by_name("planar", terrain=None)
