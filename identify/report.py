@@ -43,7 +43,7 @@ def lumped(problem, theta, cov_theta, truth: dict) -> dict:
     import jax
 
     from tdyn.identify.uncertainty import lumped_pairs
-    from tdyn import loads, tire
+    from tdyn.vehicle import static_contact
     from tdyn.params import get_field, set_field
 
     names = [f.name for f in problem.static.free]
@@ -54,8 +54,7 @@ def lumped(problem, theta, cov_theta, truth: dict) -> dict:
     for n, v in zip(names, theta):
         p = set_field(p, n, v)
     pressure = float(p.tire.p_i_Pa + p.tire.p_c_Pa)
-    mp = loads.mass_properties(p.body)
-    c = tire.contact(p.tire, loads.wheel_loads(p.body, mp, 0.0, 0.0, 0.0))
+    c = static_contact(p).tire
     b = float(np.mean(np.minimum(np.asarray(c.X), np.asarray(c.Y))))
     combos = {
         ("ground.c_Pa", "ground.phi_deg"): ("tan(phi) + c/(p_i + p_c)", "-",

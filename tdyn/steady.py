@@ -28,8 +28,8 @@ from jax.flatten_util import ravel_pytree
 from tdyn.params import VehicleParams
 from tdyn.scenario import Inputs
 from tdyn.simulate import solve_dense
-from tdyn import ground, loads, tire
-from tdyn.vehicle import State, derivative, drive_source, initial_state
+from tdyn import ground, loads
+from tdyn.vehicle import State, derivative, drive_source, initial_state, static_contact
 
 NEWTON_ITERATIONS = 30
 CONVERGED = 1e-12  # relative Newton correction max_i |dz_i| / max(|z_i|, 1) at which the iteration stops
@@ -142,8 +142,7 @@ def guess(params: VehicleParams, inputs: Inputs) -> State:
             f"a steady state needs a drive that fixes the speed (speed, hydrostatic); "
             f"driveline.drive = {params.driveline.drive!r} does not"
         )
-    mp = loads.mass_properties(params.body)
-    contact = tire.contact(params.tire, loads.wheel_loads(params.body, mp, 0.0, 0.0, inputs.grade_rad))
+    mp, contact = static_contact(params, inputs.grade_rad)
     r_e = jnp.mean(contact.r_e)
     resistance = jnp.sum(ground.resistance(params.ground, contact)) + mp.m * loads.G * jnp.sin(inputs.grade_rad)
     omega_c, drive_states = src.steady_guess(params, inputs, resistance * r_e)

@@ -97,11 +97,30 @@ def drive_source(params: VehicleParams) -> DriveSource:
     return DRIVES[params.driveline.drive]
 
 
+class StaticContact(NamedTuple):
+    """The machine standing unaccelerated on a grade: `mass` the combined body and added masses
+    (loads.MassProps), `tire` the four loaded tires (tire.Contact, arrays [4]; tire.W the loads [N])."""
+
+    mass: loads.MassProps
+    tire: tr.Contact
+
+
+def static_contact(params: VehicleParams, grade_rad=0.0) -> StaticContact:
+    """Mass properties, static wheel loads and the loaded tires at an uphill grade [rad].
+
+    The loads of docs/model.md §3.3 with a_x = a_y = 0 (they sum to m g cos(grade)), and the loaded
+    tire of §3.1 under each: deflection, radii and contact patch. The one place where the static
+    loads meet the tires (the steady guess, the initial wheel speed, the 3D model's ride height and
+    the report's static patch all use it).
+    """
+    mp = loads.mass_properties(params.body)
+    W = loads.wheel_loads(params.body, mp, 0.0, 0.0, grade_rad)
+    return StaticContact(mp, tr.contact(params.tire, W))
+
+
 def static_rolling_radius(params: VehicleParams, inputs: Inputs):
     """Mean effective rolling radius r_e [m] of the four wheels under static loads."""
-    mp = loads.mass_properties(params.body)
-    W = loads.wheel_loads(params.body, mp, 0.0, 0.0, inputs.grade_rad)
-    return jnp.mean(tr.contact(params.tire, W).r_e)
+    return jnp.mean(static_contact(params, inputs.grade_rad).tire.r_e)
 
 
 def initial_state(params: VehicleParams, inputs: Inputs, speed_mps=0.0) -> State:

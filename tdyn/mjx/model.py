@@ -31,10 +31,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from tdyn import loads
-from tdyn import tire as tr
 from tdyn.loads import WHEELS
 from tdyn.mjx import _mujoco
 from tdyn.params import VehicleParams, from_dict
+from tdyn.vehicle import static_contact
 
 ROLL_TO_YAW = 0.38  # I_xx / I_zz of a uniform 5 x 2.3 x 2.5 m box (length, width, height)
 PITCH_TO_YAW = 1.03  # I_yy / I_zz of the same box
@@ -45,9 +45,8 @@ WHEEL_TRANSVERSE_TO_SPIN = 0.6  # wheel inertia about x and z / about the spin a
 
 
 def static_deflection(params: VehicleParams, grade_rad=0.0):
-    """Tire deflections [4] [m] under the static wheel loads of tdyn.loads."""
-    mp = loads.mass_properties(params.body)
-    return tr.deflection(params.tire, loads.wheel_loads(params.body, mp, 0.0, 0.0, grade_rad))
+    """Tire deflections [4] [m] under the static wheel loads (tdyn.vehicle.static_contact)."""
+    return static_contact(params, grade_rad).tire.delta
 
 
 def body_values(params: VehicleParams) -> dict:
