@@ -40,7 +40,8 @@ STEP_LENGTHS = 2.0 ** -np.arange(12)  # damping factors tried at each iteration,
 # array at import, so an entry point can still set the device count)
 
 
-def _rates(params, pose, unravel, inputs):
+def _flat_rates(params, pose, unravel, inputs):
+    """f: z [n] -> the rates [n] of the flattened integrated states z at a fixed pose (outputs dropped)."""
     def f(z):
         _, rates, _ = derivative(params, State(pose=pose, dyn=unravel(z)), inputs)
         return ravel_pytree(rates)[0]
@@ -52,14 +53,14 @@ def _relative(z, dz):
     return jnp.max(jnp.abs(dz) / jnp.maximum(jnp.abs(z), 1.0))
 
 
-def _linearise(f, z):
-    """(df/dz, f(z)) from one forward-mode pass."""
+def _jacobian_and_rates(f, z):
+    """(df/dz [n, n], f(z) [n]) from one forward-mode pass."""
     return jax.jacfwd(lambda x: (f(x), f(x)), has_aux=True)(z)
 
 
 def correction_size(f, z):
     """Relative size of the Newton correction at z, max_i |dz_i| / max(|z_i|, 1), dz = -(df/dz)^-1 f."""
-    J, r = _linearise(f, z)
+    J, r = _jacobian_and_rates(f, z)
     return _relative(z, solve_dense(J, -r))
 
 
@@ -91,7 +92,7 @@ def solve(f, z0, newton_iterations=NEWTON_ITERATIONS, ptc_iterations=PTC_ITERATI
 
     def body(carry):
         k, z, ptc, dt, norm, best, best_size = carry
-        J, r = _linearise(f, z)
+        J, r = _jacobian_and_rates(f, z)
         dz = solve_dense(jnp.where(ptc, eye / dt, 0.0) - J, r)
         cand = z[None, :] + STEP_LENGTHS[:, None] * dz[None, :]
         rates = jax.vmap(f)(cand)
@@ -160,7 +161,7 @@ def problem(params: VehicleParams, inputs: Inputs):
     steady state, the guess z0, the map back to a Dyn and the pose the rates are evaluated at."""
     start = guess(params, inputs)
     z0, unravel = ravel_pytree(start.dyn)
-    return _rates(params, start.pose, unravel, inputs), z0, unravel, start.pose
+    return _flat_rates(params, start.pose, unravel, inputs), z0, unravel, start.pose
 
 
 def _steady(params: VehicleParams, inputs: Inputs):
