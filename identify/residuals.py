@@ -40,18 +40,19 @@ def run_inputs(run: Run, params: VehicleParams, dt_s: float, n_steps: int) -> sc
                                  grade_rad=math.atan(s["grade_pct"] / 100.0), pedal=s["pedal"], idle_s=s["idle_s"])
     angles = np.asarray(steering.angles(run.protocol, s["radius_m"], float(params.body.wheelbase_m),
                                         float(params.body.track_m), s["radius_convention"]))
-    u = scenario.steering_cycle(dt_s, angles, s["carrier_speed_rad_s"], s["pedal"], start_s=s["ramp_s"],
-                                straight_s=s["straight_s"], steer_ramp_s=s["steer_ramp_s"], circle_s=s["circle_s"],
-                                stop_s=s["stop_s"], idle_s=s["idle_s"])
+    u = scenario.steering_cycle(dt_s, angles, s["carrier_speed_rad_s"], s["pedal"],
+                                **dataclasses.asdict(cycle_timeline(s)))
     n = u.grade_rad.shape[0]
     idx = np.minimum(np.arange(n_steps), n - 1)
     return jax.tree.map(lambda a: a[idx], u)
 
 
-def cycle_duration_s(run_settings: dict) -> float:
-    """Length [s] of the steering cycle with these settings (scenario.steering_cycle)."""
+def cycle_timeline(run_settings: dict) -> scenario.SteeringCycle:
+    """The phases of a steering-cycle run from its protocol settings (dataset.py); its ramp_s is the
+    drive command's start ramp."""
     s = run_settings
-    return s["idle_s"] + s["ramp_s"] + s["straight_s"] + 2 * s["steer_ramp_s"] + s["circle_s"] + 2.0 + s["stop_s"] + 1.0
+    return scenario.SteeringCycle(idle_s=s["idle_s"], start_s=s["ramp_s"], straight_s=s["straight_s"],
+                                  steer_ramp_s=s["steer_ramp_s"], circle_s=s["circle_s"], stop_s=s["stop_s"])
 
 
 @pytree_dataclass

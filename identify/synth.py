@@ -159,7 +159,7 @@ def synthesize(vehicle: Path, truth: Path, noise: dict, seed: int, out: Path, pr
     tables = [dict(t) for t in programme]
     runs = [_run(t) for t in tables]
     # Every log is as long as the steering cycle: runs are batched at one length anyway.
-    cycle = max(residuals.cycle_duration_s(r.settings) for r in runs)
+    cycle = max(residuals.cycle_timeline(r.settings).duration_s for r in runs)
     logs = simulate_runs(params, runs, dt, [cycle] * len(runs))
     rng = np.random.Generator(np.random.PCG64(seed))
     v_max = max(float(np.max(np.abs(c["vehicle_speed_mps"]))) for _, c in logs) or 1.0

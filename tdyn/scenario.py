@@ -8,6 +8,9 @@ motor_torque_Nm; hydrostatic: pedal, drive_enable, motor_large, bypass).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import ClassVar
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -130,25 +133,63 @@ def heavy_load(duration_s: float, dt_s: float, grades_pct=(0.0, 8.0, 20.0, 0.0),
     return _inputs(t.size, grade_rad=grade, pedal=pedal, drive_enable=1.0, motor_large=0.0)
 
 
+@dataclass(frozen=True)
+class SteeringCycle:
+    """The timeline of the seed study's steering cycle, every phase in s.
+
+    After idle_s at rest the drive command ramps in over start_s; the machine runs straight for
+    straight_s, steers in over steer_ramp_s, holds the circle for circle_s, steers back out over
+    steer_ramp_s, runs straight for OUT_S and ramps the command out over stop_s, then stands for
+    REST_S. The instants below are sums in that order, so every user sees the same bits.
+    """
+
+    idle_s: float = 0.0
+    start_s: float = 3.0
+    straight_s: float = 3.0
+    steer_ramp_s: float = 3.0
+    circle_s: float = 20.0
+    stop_s: float = 3.0
+
+    OUT_S: ClassVar[float] = 2.0  # straight run after steering out
+    REST_S: ClassVar[float] = 1.0  # at rest after the stop ramp
+
+    @property
+    def steer_in_s(self) -> float:
+        """Start of the steer-in ramp."""
+        return self.idle_s + self.start_s + self.straight_s
+
+    @property
+    def circle_end_s(self) -> float:
+        """End of the steady circle (start of the steer-out ramp)."""
+        return self.steer_in_s + self.steer_ramp_s + self.circle_s
+
+    @property
+    def stop_at_s(self) -> float:
+        """Start of the stop ramp."""
+        return self.circle_end_s + self.steer_ramp_s + self.OUT_S
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the whole cycle."""
+        return self.stop_at_s + self.stop_s + self.REST_S
+
+
 def steering_cycle(dt_s: float, steer_rad, carrier_speed_rad_s=3.0, pedal=0.4, motor_large=1.0, start_s=3.0,
                    straight_s=3.0, steer_ramp_s=3.0, circle_s=20.0, stop_s=3.0, idle_s=0.0) -> Inputs:
-    """The seed study's steering cycle: after idle_s at rest the drive command ramps in over start_s, the machine
-    runs straight for straight_s, steers in over steer_ramp_s to the angles steer_rad [4], holds the
-    circle for circle_s, steers back out, runs straight for 2 s and stops (command ramped out over
-    stop_s). The drive command is carrier_speed_rad_s (speed drive) or the pedal with the motor held
-    at full displacement (hydrostatic). Returns Inputs [N]; `steering_cycle_circle_end_s` gives the
-    end of the circle."""
-    t_in = idle_s + start_s + straight_s
-    t_circle_end = t_in + steer_ramp_s + circle_s
-    t_stop = t_circle_end + steer_ramp_s + 2.0
-    t = times(t_stop + stop_s + 1.0, dt_s)
-    steer = (ramp(t, t_in, steer_ramp_s) - ramp(t, t_circle_end, steer_ramp_s))[:, None] * np.asarray(steer_rad)[None, :]
-    drive = ramp(t, idle_s, start_s) - ramp(t, t_stop, stop_s)
-    return _inputs(t.size, steer, carrier_speed_rad_s * drive, 0.0, 0.0, pedal * drive, 1.0, motor_large)
+    """The seed study's steering cycle (timeline: SteeringCycle of the phase arguments, in s) to the
+    steer angles steer_rad [4] [rad]. The drive command is carrier_speed_rad_s (speed drive) or the
+    pedal with the motor held at full displacement (hydrostatic). Returns Inputs [N]."""
+    c = SteeringCycle(idle_s, start_s, straight_s, steer_ramp_s, circle_s, stop_s)
+    t = times(c.duration_s, dt_s)
+    steer = ramp(t, c.steer_in_s, steer_ramp_s) - ramp(t, c.circle_end_s, steer_ramp_s)
+    drive = ramp(t, idle_s, start_s) - ramp(t, c.stop_at_s, stop_s)
+    return _inputs(t.size, steer[:, None] * np.asarray(steer_rad)[None, :], carrier_speed_rad_s * drive, 0.0, 0.0,
+                   pedal * drive, 1.0, motor_large)
 
 
 def steering_cycle_circle_end_s(start_s=3.0, straight_s=3.0, steer_ramp_s=3.0, circle_s=20.0, idle_s=0.0) -> float:
-    return idle_s + start_s + straight_s + steer_ramp_s + circle_s
+    """End of the steady circle of `steering_cycle` with these phases [s]."""
+    return SteeringCycle(idle_s, start_s, straight_s, steer_ramp_s, circle_s).circle_end_s
 
 
 PROTOCOLS = ("straight", "working-cycle", "heavy-load", "fws", "4ws")
