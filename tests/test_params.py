@@ -344,8 +344,10 @@ def test_apply_overrides_and_load(vehicle_path, vehicle_raw):
 def test_bad_override_syntax_refused(text):
     with pytest.raises(ParamError) as info:
         P.apply_overrides({}, [P.parse_override(text)])
-    msg = str(info.value)
-    assert "\n" not in msg and msg.startswith("--set ")
+    err = info.value
+    assert err.argument == "overrides" and str(err) == f"overrides {err.detail}"
+    # The library names its argument; the CLI prints `--set <detail>`, one line.
+    assert "\n" not in err.detail and ("expected section.field" in err.detail or "unknown section" in err.detail)
 
 
 @pytest.mark.parametrize(
