@@ -28,7 +28,8 @@ import numpy as np
 from tdyn.identify import parameters as prm
 from tdyn.identify.dataset import ADDED, Dataset, DatasetError, Run, grid
 from tdyn import scenario, simulate, steady, steering
-from tdyn.params import VehicleParams, get_field, pytree_dataclass, set_field
+from tdyn.params import (VehicleParams, added_masses, get_field, pytree_dataclass, set_field, stack,
+                         with_added_masses)
 from tdyn.vehicle import initial_state
 
 
@@ -119,32 +120,17 @@ class Problem:
         return int(np.sum(np.asarray(self.arrays.mask))) + sum(f.prior_sd is not None for f in self.static.free)
 
 
-def _with_added(params: VehicleParams, masses: list[dict], M: int) -> VehicleParams:
-    rows = masses + [{"mass_kg": 0.0, "x_m": 0.0, "y_m": 0.0, "h_m": 0.0}] * (M - len(masses))
-    f = jnp.result_type(float)
-    col = lambda k: jnp.asarray([m[k] for m in rows], f)
-    body = dataclasses.replace(params.body, added_mass_kg=col("mass_kg"), added_x_m=col("x_m"),
-                               added_y_m=col("y_m"), added_h_m=col("h_m"))
-    return dataclasses.replace(params, body=body)
-
-
-def _vehicle_added(params: VehicleParams) -> list[dict]:
-    b = params.body
-    cols = [np.atleast_1d(np.asarray(a)) for a in (b.added_mass_kg, b.added_x_m, b.added_y_m, b.added_h_m)]
-    return [dict(zip(("mass_kg", "x_m", "y_m", "h_m"), map(float, row))) for row in zip(*cols) if row[0] > 0]
-
-
 def _entries(ds: Dataset, params: VehicleParams):
     """(label, {field: value}, [added masses], run, point index) per batch entry."""
     out = []
     for run in ds.runs:
         if not run.steady:
-            out.append((run.id, dict(run.fields), _vehicle_added(params) + list(run.added_mass), run, None))
+            out.append((run.id, dict(run.fields), added_masses(params) + list(run.added_mass), run, None))
             continue
         for k, point in enumerate(run.points):
             fields = dict(run.fields)
             fields.update({name: float(col[k]) for name, col in run.conditions.items() if name not in ADDED})
-            added = _vehicle_added(params) + list(run.added_mass)
+            added = added_masses(params) + list(run.added_mass)
             if "added_mass_kg" in run.conditions:
                 block = {v: float(run.conditions[c][k]) if c in run.conditions else 0.0 for c, v in ADDED.items()}
                 added.append(block)
@@ -170,8 +156,7 @@ def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True,
     params = set_field(params, "sim.dt_s", dt)
     M = max(1, max(len(e[2]) for e in entries))
     R = len(entries)
-    rows = [_with_added(params, e[2], M) for e in entries]
-    batch = jax.tree.map(lambda *a: jnp.stack(a), *rows)
+    batch = stack([with_added_masses(params, e[2], M) for e in entries])
     names = sorted({k for e in entries for k in e[1]})
     for name in names:
         default = np.asarray(get_field(params, name))
@@ -201,7 +186,7 @@ def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True,
         mask = np.concatenate([mask, np.zeros_like(mask[:, :1]).repeat(R - n_real, axis=1)], axis=1)
         inputs = [run_inputs(e[3], params, dt, t.size) for e in entries]
     mask[:, n_real:] = 0.0
-    inputs = jax.tree.map(lambda *a: jnp.stack(a), *inputs)
+    inputs = stack(inputs)
     arrays = _shard(Arrays(batch, inputs, jnp.asarray(cond_value), jnp.asarray(cond_active), jnp.asarray(data),
                            jnp.asarray(mask)), devices)
     substeps = 1

@@ -32,7 +32,7 @@ import numpy as np
 from tdyn.identify import residuals
 from tdyn.identify.dataset import RUN_NUMBERS, Run
 from tdyn import files, simulate
-from tdyn.params import ParamError, apply_overrides, from_dict, read_toml
+from tdyn.params import ParamError, added_masses, apply_overrides, from_dict, read_toml, stack, with_added_masses
 from tdyn.vehicle import initial_state
 
 BLOCK = {"mass_kg": 600.0, "y_m": 0.0, "h_m": 1.2}
@@ -114,10 +114,9 @@ def simulate_runs(params, runs: list[Run], dt_s: float, durations: list[float]):
     """Noise-free front-axle torque and speed of every run, one batched rollout. Returns a list of
     (t [n], {channel: [n]})."""
     N = max(int(round(d / dt_s)) + 1 for d in durations)
-    carried = residuals._vehicle_added(params)
+    carried = added_masses(params)
     M = max(1, max(len(carried) + len(r.added_mass) for r in runs))
-    batch = [residuals._with_added(params, carried + list(r.added_mass), M) for r in runs]
-    P = jax.tree.map(lambda *a: np.stack(a), *batch)
+    P = stack([with_added_masses(params, carried + list(r.added_mass), M) for r in runs])
     U = jax.tree.map(lambda *a: np.stack(a), *[residuals.run_inputs(r, params, dt_s, N) for r in runs])
     S0 = jax.vmap(lambda q, u: initial_state(q, jax.tree.map(lambda a: a[0], u)))(P, U)
     _, out = simulate.batch_rollout(P, S0, U)
