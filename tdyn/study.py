@@ -17,11 +17,10 @@ import tomllib
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from tdyn import files, scenario, steady, steering, sweep
-from tdyn.params import VehicleParams, get_field, set_field
+from tdyn.params import VehicleParams, set_field, stack, with_added_masses
 
 LOR = (3, 4, 5, 6, 7)  # a of a:b = x_g : (L - x_g), in tenths
 LAR = (3, 4, 5, 6, 7)  # a of a:b = (t/2 - y_g) : (t/2 + y_g), in tenths
@@ -67,31 +66,28 @@ def circle_label(mode, R):
     return f"{mode.upper()} R {R:g} m"
 
 
-def _points(params: VehicleParams) -> list[tuple[str, dict, np.ndarray]]:
-    """(label, field overrides, steer angles [4]) of every steady operating point of the study."""
+def _points(params: VehicleParams) -> list[tuple[str, dict, list[dict], np.ndarray]]:
+    """(label, field overrides, added masses, steer angles [4]) of every steady operating point."""
     L, t = float(params.body.wheelbase_m), float(params.body.track_m)
-    rows = [("straight", {}, np.zeros(4))]
-    rows += [(lor_label(a), {"body.cog_x_m": a / 10 * L, "body.cog_y_m": 0.0}, np.zeros(4)) for a in LOR]
-    rows += [(lar_label(a), {"body.cog_y_m": t * (0.5 - a / 10)}, np.zeros(4)) for a in LAR]
-    rows += [(circle_label(m, R), {}, np.asarray(steering.ackermann(m, R, L, t))) for m in steering.MODES for R in RADII_M]
-    rows += [(lab, {"body.added_mass_kg": [BLOCK_KG], "body.added_x_m": [x], "body.added_h_m": [BLOCK_H_M]}, np.zeros(4))
-             for lab, x in BLOCK.items()]
+    level = np.zeros(4)
+    rows = [("straight", {}, [], level)]
+    rows += [(lor_label(a), {"body.cog_x_m": a / 10 * L, "body.cog_y_m": 0.0}, [], level) for a in LOR]
+    rows += [(lar_label(a), {"body.cog_y_m": t * (0.5 - a / 10)}, [], level) for a in LAR]
+    rows += [(circle_label(m, R), {}, [], np.asarray(steering.ackermann(m, R, L, t))) for m in steering.MODES for R in RADII_M]
+    rows += [(lab, {}, [{"mass_kg": BLOCK_KG, "x_m": x, "y_m": 0.0, "h_m": BLOCK_H_M}], level) for lab, x in BLOCK.items()]
     return rows
 
 
 def _batch(params: VehicleParams, rows):
     """Params and inputs batched along a leading axis, one entry per operating point. Every point
     carries one added mass (0 kg where there is no block), so all share one shape."""
-    zero = jnp.zeros(1)
-    base = dataclasses.replace(params, body=dataclasses.replace(
-        params.body, added_mass_kg=zero, added_x_m=zero, added_y_m=zero, added_h_m=zero))
-    n = len(rows)
-    batch = jax.tree.map(lambda a: jnp.broadcast_to(a, (n,) + a.shape), base)
-    for name in sorted({k for _, o, _ in rows for k in o}):
-        default = np.asarray(get_field(base, name))
-        batch = set_field(batch, name, np.stack([np.broadcast_to(o.get(name, default), default.shape) for _, o, _ in rows]))
-    inputs = jax.tree.map(lambda a: jnp.broadcast_to(a, (n,) + a.shape), scenario.constant(CARRIER_SPEED))
-    return batch, dataclasses.replace(inputs, steer_rad=jnp.asarray(np.stack([s for _, _, s in rows])))
+    points = []
+    for _, overrides, added, _ in rows:
+        p = with_added_masses(params, added, 1)
+        for name, value in overrides.items():
+            p = set_field(p, name, value)
+        points.append(p)
+    return stack(points), stack([scenario.constant(CARRIER_SPEED, steer_rad=steer) for *_, steer in rows])
 
 
 def lar_drift(params: VehicleParams) -> np.ndarray:
@@ -118,7 +114,7 @@ def evaluate(params: VehicleParams) -> dict[str, dict[str, float]]:
     if not np.all(out["steady_converged"] > 0):
         raise RuntimeError(f"a steady state of the study did not converge (residual {np.max(out['steady_residual']):.3g})")
     keys = (*T, "windup_power_W", "vehicle_speed_mps")
-    table = {lab: {k: float(out[k][i]) for k in keys} for i, (lab, _, _) in enumerate(rows)}
+    table = {lab: {k: float(out[k][i]) for k in keys} for i, (lab, *_) in enumerate(rows)}
     for a, dev in zip(LAR, lar_drift(params)):
         table[lar_label(a)]["lateral_deviation_per_100m_m"] = float(dev)
     return table
@@ -168,16 +164,12 @@ def _texts(rows: list[dict]) -> tuple[str, str]:
     return buf.getvalue(), "\n".join(md) + "\n"
 
 
-def figures(results: dict, pub: dict, out: Path) -> list[str]:
-    """One figure per section (PNG), published points marked; returns the file names."""
+def _lor_figure(results: dict, names: list[str], pub: dict, out: Path) -> str:
+    """LoR sweep: the machine's axle torques against the published points, and the front axle by variant."""
     from tdyn import plots
 
-    plt = plots.plt
-    names = [n for n in VARIANTS if n in results]  # the variants evaluated, the machine first
     base = results[names[0]]
-    made = []
-
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, ax = plots.plt.subplots(1, 2, figsize=(12, 4.5))
     x = np.array(LOR) / 10
     ax[0].plot(x, [base[lor_label(a)][T[0]] for a in LOR], "o-", label="front axle (model)")
     ax[0].plot(x, [base[lor_label(a)][T[1]] for a in LOR], "s-", label="rear axle (model)")
@@ -197,9 +189,15 @@ def figures(results: dict, pub: dict, out: Path) -> list[str]:
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
     plots.save(fig, out / "lor_sweep.png")
-    made.append("lor_sweep.png")
+    return "lor_sweep.png"
 
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+
+def _lar_figure(results: dict, names: list[str], pub: dict, out: Path) -> str:
+    """LaR sweep: the drift over 100 m by variant, and the machine's axle torques."""
+    from tdyn import plots
+
+    base = results[names[0]]
+    fig, ax = plots.plt.subplots(1, 2, figsize=(12, 4.5))
     x = [a / 10 for a in LAR]
     for i, name in enumerate(names):
         ax[0].plot(x, [results[name][lar_label(a)]["lateral_deviation_per_100m_m"] for a in LAR], "o-", color=f"C{i}", label=name)
@@ -214,9 +212,15 @@ def figures(results: dict, pub: dict, out: Path) -> list[str]:
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
     plots.save(fig, out / "lar_sweep.png")
-    made.append("lar_sweep.png")
+    return "lar_sweep.png"
 
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+
+def _steering_figure(results: dict, names: list[str], pub: dict, out: Path) -> str:
+    """Steady circles: the machine's axle torques, and the wind-up power by variant."""
+    from tdyn import plots
+
+    base = results[names[0]]
+    fig, ax = plots.plt.subplots(1, 2, figsize=(12, 4.5))
     for j, m in enumerate(steering.MODES):
         for k, (key, label) in enumerate(((T[0], "front"), (T[1], "rear"))):
             ax[0].plot(RADII_M, [base[circle_label(m, R)][key] for R in RADII_M], ["o-", "s--"][k], color=f"C{j}",
@@ -235,9 +239,15 @@ def figures(results: dict, pub: dict, out: Path) -> list[str]:
         a.grid(alpha=0.3)
         a.legend(fontsize=7)
     plots.save(fig, out / "steering.png")
-    made.append("steering.png")
+    return "steering.png"
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+
+def _block_figure(results: dict, names: list[str], pub: dict, out: Path) -> str:
+    """The weight block: the machine's front-axle torque against the experiment."""
+    from tdyn import plots
+
+    base = results[names[0]]
+    fig, ax = plots.plt.subplots(figsize=(7, 4.5))
     labs = list(BLOCK)
     xs = np.arange(len(labs))
     ax.bar(xs - 0.2, [base[lab][T[0]] for lab in labs], 0.4, label="model")
@@ -248,8 +258,13 @@ def figures(results: dict, pub: dict, out: Path) -> list[str]:
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=8)
     plots.save(fig, out / "block.png")
-    made.append("block.png")
-    return made
+    return "block.png"
+
+
+def figures(results: dict, pub: dict, out: Path) -> list[str]:
+    """One figure per section (PNG), published points marked; returns the file names."""
+    names = [n for n in VARIANTS if n in results]  # the variants evaluated, the machine first
+    return [draw(results, names, pub, out) for draw in (_lor_figure, _lar_figure, _steering_figure, _block_figure)]
 
 
 def run(vehicle: VehicleParams, data_dir: Path, out: Path, progress=print) -> dict:
