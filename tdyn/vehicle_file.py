@@ -32,6 +32,7 @@ from tdyn.params import (
 
 
 def _number(where: str, name: str, value: Any, valid: str = "") -> float:
+    """A TOML value as a finite float, or a ParamError naming the field and its valid range."""
     valid = f" (valid range {valid})" if valid else ""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParamError(f"{where}: {name} = {value!r} is not a number{valid}")
@@ -42,6 +43,7 @@ def _number(where: str, name: str, value: Any, valid: str = "") -> float:
 
 
 def _check_table(where: str, prefix: str, table: dict, specs: dict[str, Spec], choices: dict) -> dict:
+    """One TOML table checked field by field against its specs and choices; defaults filled in."""
     known = set(specs) | set(choices)
     for key in table:
         if key not in known:
@@ -119,6 +121,7 @@ def derived_k_z(tire: dict) -> float:
 
 
 def _static_choices(section: str) -> dict:
+    """{field: options} of the static string fields of a section."""
     return {k: v for (sec, k), v in CHOICES.items() if sec == section}
 
 
@@ -199,6 +202,7 @@ def apply_overrides(raw: dict, overrides: list[tuple[str, Any]]) -> dict:
 
 
 def read_toml(path: str | Path) -> dict:
+    """The raw mapping of a TOML file; a one-line ParamError where it is missing or malformed."""
     path = Path(path)
     try:
         with open(path, "rb") as fh:

@@ -366,3 +366,38 @@ def test_overrides_are_validated_like_the_file(vehicle_path, text, texts):
     assert "\n" not in msg and msg.startswith(f"{vehicle_path}: ")
     for t in texts:
         assert t in msg, f"{t!r} not in {msg!r}"
+
+
+# --- one declaration per field ---------------------------------------------------------------------
+
+
+def test_schema_is_read_off_the_field_declarations():
+    """Every leaf of every section has its Spec on the dataclass field; the added masses form
+    [[body.added_mass]]; static fields are the CHOICES, with their first option the default."""
+    for section, cls in P.SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            if (section, f.name) in STATIC:
+                assert f.default == P.CHOICES[(section, f.name)][0] and f.name not in P.SCHEMA[section]
+            elif f.name in P.ADDED.values():
+                key = next(k for k, v in P.ADDED.items() if v == f.name)
+                assert P.SCHEMA["body.added_mass"][key] is f.metadata["spec"] and section == "body"
+            else:
+                assert P.SCHEMA[section][f.name] is f.metadata["spec"]
+                assert f.name in (cls.__doc__ or ""), f"{section}.{f.name} missing from the docstring"
+    assert list(P.SCHEMA["body.added_mass"]) == ["mass_kg", "x_m", "y_m", "h_m"]
+    assert P.BEKKER_ONLY == ("n", "k_c_N_per_m_n1", "k_phi_N_per_m_n2")
+
+
+def test_added_masses_pad_and_stack(ref):
+    block = {"mass_kg": 600.0, "x_m": 2.6, "y_m": 0.0, "h_m": 1.2}
+    one = P.with_added_masses(ref, [block], 2)
+    np.testing.assert_array_equal(np.asarray(one.body.added_mass_kg), [600.0, 0.0])
+    assert one.body.added_x_m.dtype == ref.body.mass_kg.dtype
+    assert P.added_masses(one) == [block]  # the 0 kg padding is not a mass of the vehicle
+    assert P.added_masses(ref) == []
+    batch = P.stack([one, P.with_added_masses(ref, [], 2)])
+    assert batch.body.added_mass_kg.shape == (2, 2) and batch.body.mass_kg.shape == (2,)
+    assert batch.ground.type == ref.ground.type
+    with pytest.raises(ValueError):
+        P.with_added_masses(ref, [block, block], 1)
+

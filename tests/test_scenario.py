@@ -47,6 +47,22 @@ def test_steering_cycle_holds_the_circle_and_returns_straight():
     assert float(u.carrier_speed_rad_s[-1]) == 0.0
 
 
+def test_steering_cycle_follows_its_timeline():
+    """One timeline: the inputs' length, steer-in, circle end and stop are SteeringCycle's instants."""
+    c = scenario.SteeringCycle(idle_s=1.5, start_s=2.5, straight_s=1.5, steer_ramp_s=1.5, circle_s=5.0, stop_s=1.5)
+    assert (c.steer_in_s, c.circle_end_s, c.stop_at_s, c.duration_s) == (5.5, 12.0, 15.5, 18.0)
+    dt = 0.01
+    u = scenario.steering_cycle(dt, np.ones(4), idle_s=1.5, start_s=2.5, straight_s=1.5, steer_ramp_s=1.5,
+                                circle_s=5.0, stop_s=1.5)
+    t = scenario.times(c.duration_s, dt)
+    assert u.steer_rad.shape == (t.size, 4)
+    steer, drive = np.asarray(u.steer_rad[:, 0]), np.asarray(u.carrier_speed_rad_s)
+    assert np.all(steer[t <= c.steer_in_s] == 0.0) and np.all(steer[(t >= c.steer_in_s + 1.5) & (t <= c.circle_end_s)] == 1.0)
+    assert np.all(steer[t >= c.circle_end_s + 1.5] == 0.0)
+    assert np.all(drive[t <= c.idle_s] == 0.0) and np.all(drive[t >= c.stop_at_s + 1.5] == 0.0)
+    assert scenario.steering_cycle_circle_end_s() == scenario.SteeringCycle().circle_end_s == 29.0
+
+
 def test_unknown_protocol_refused():
     with pytest.raises(ValueError, match="unknown protocol"):
         scenario.protocol("zigzag", 1.0, 0.01)

@@ -101,3 +101,16 @@ def test_check_grads_derivative(axle_diff):
         return jnp.concatenate([ravel_pytree(rates)[0], jnp.stack([out["front_axle_torque_Nm"], out["rear_axle_torque_Nm"]])])
 
     check_grads(f, (z0, p.tire.eta_r, p.ground.phi_deg), order=1, modes=("fwd", "rev"), eps=1e-7, rtol=1e-4)
+
+
+def test_static_contact_carries_the_weight_on_the_grade():
+    """Static loads sum to m g cos(grade); the tires under them are tire.contact's."""
+    from tdyn import loads, tire
+
+    p = reference_vehicle()
+    grade = 0.1
+    sc = vehicle.static_contact(p, grade)
+    np.testing.assert_allclose(float(jnp.sum(sc.tire.W)), float(sc.mass.m * loads.G * jnp.cos(grade)), rtol=1e-12)
+    W = loads.wheel_loads(p.body, loads.mass_properties(p.body), 0.0, 0.0, grade)
+    np.testing.assert_array_equal(np.asarray(sc.tire.r_e), np.asarray(tire.contact(p.tire, W).r_e))
+
