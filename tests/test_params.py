@@ -1,4 +1,4 @@
-"""Parameter pytrees, the vehicle TOML schema and its refusals (DESIGN 4, 8; tdyn/params.py)."""
+"""Parameter pytrees, the vehicle TOML schema and its refusals (DESIGN 4, 8; tdyn/params.py, tdyn/vehicle_file.py)."""
 
 from __future__ import annotations
 
