@@ -26,7 +26,6 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
 
 import tdyn  # noqa: E402
 from machine import ROOT, cpu_name, git_revision  # noqa: E402

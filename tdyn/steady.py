@@ -28,8 +28,8 @@ from jax.flatten_util import ravel_pytree
 from tdyn.params import VehicleParams
 from tdyn.scenario import Inputs
 from tdyn.simulate import solve_dense
-from tdyn import ground, loads, tire
-from tdyn.vehicle import State, derivative, drive_source, initial_state
+from tdyn import ground, loads
+from tdyn.vehicle import State, derivative, drive_source, initial_state, static_contact
 
 NEWTON_ITERATIONS = 30
 CONVERGED = 1e-12  # relative Newton correction max_i |dz_i| / max(|z_i|, 1) at which the iteration stops
@@ -40,7 +40,8 @@ STEP_LENGTHS = 2.0 ** -np.arange(12)  # damping factors tried at each iteration,
 # array at import, so an entry point can still set the device count)
 
 
-def _rates(params, pose, unravel, inputs):
+def _flat_rates(params, pose, unravel, inputs):
+    """f: z [n] -> the rates [n] of the flattened integrated states z at a fixed pose (outputs dropped)."""
     def f(z):
         _, rates, _ = derivative(params, State(pose=pose, dyn=unravel(z)), inputs)
         return ravel_pytree(rates)[0]
@@ -52,14 +53,14 @@ def _relative(z, dz):
     return jnp.max(jnp.abs(dz) / jnp.maximum(jnp.abs(z), 1.0))
 
 
-def _linearise(f, z):
-    """(df/dz, f(z)) from one forward-mode pass."""
+def _jacobian_and_rates(f, z):
+    """(df/dz [n, n], f(z) [n]) from one forward-mode pass."""
     return jax.jacfwd(lambda x: (f(x), f(x)), has_aux=True)(z)
 
 
 def correction_size(f, z):
     """Relative size of the Newton correction at z, max_i |dz_i| / max(|z_i|, 1), dz = -(df/dz)^-1 f."""
-    J, r = _linearise(f, z)
+    J, r = _jacobian_and_rates(f, z)
     return _relative(z, solve_dense(J, -r))
 
 
@@ -91,7 +92,7 @@ def solve(f, z0, newton_iterations=NEWTON_ITERATIONS, ptc_iterations=PTC_ITERATI
 
     def body(carry):
         k, z, ptc, dt, norm, best, best_size = carry
-        J, r = _linearise(f, z)
+        J, r = _jacobian_and_rates(f, z)
         dz = solve_dense(jnp.where(ptc, eye / dt, 0.0) - J, r)
         cand = z[None, :] + STEP_LENGTHS[:, None] * dz[None, :]
         rates = jax.vmap(f)(cand)
@@ -142,8 +143,7 @@ def guess(params: VehicleParams, inputs: Inputs) -> State:
             f"a steady state needs a drive that fixes the speed (speed, hydrostatic); "
             f"driveline.drive = {params.driveline.drive!r} does not"
         )
-    mp = loads.mass_properties(params.body)
-    contact = tire.contact(params.tire, loads.wheel_loads(params.body, mp, 0.0, 0.0, inputs.grade_rad))
+    mp, contact = static_contact(params, inputs.grade_rad)
     r_e = jnp.mean(contact.r_e)
     resistance = jnp.sum(ground.resistance(params.ground, contact)) + mp.m * loads.G * jnp.sin(inputs.grade_rad)
     omega_c, drive_states = src.steady_guess(params, inputs, resistance * r_e)
@@ -161,7 +161,7 @@ def problem(params: VehicleParams, inputs: Inputs):
     steady state, the guess z0, the map back to a Dyn and the pose the rates are evaluated at."""
     start = guess(params, inputs)
     z0, unravel = ravel_pytree(start.dyn)
-    return _rates(params, start.pose, unravel, inputs), z0, unravel, start.pose
+    return _flat_rates(params, start.pose, unravel, inputs), z0, unravel, start.pose
 
 
 def _steady(params: VehicleParams, inputs: Inputs):

@@ -4,7 +4,6 @@ each in a fresh kernel through nbclient, as CI runs them; and they are kept in g
 from __future__ import annotations
 
 import json
-import os
 
 import pytest
 from conftest import ROOT

@@ -9,7 +9,6 @@ started first and collected last, so they compile while the in-process sweeps ru
 from __future__ import annotations
 
 import csv
-import io
 import json
 import os
 import subprocess
@@ -17,7 +16,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT, VEHICLE
+from conftest import VEHICLE
 from test_cli import assert_refused, run_cli
 
 import tdyn
