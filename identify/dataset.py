@@ -32,11 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
+from tdyn import steering
 from tdyn.params import SCHEMA
 
-PROTOCOLS = ("straight", "fws", "4ws", "steady")
-TIME_SERIES = ("straight", "fws", "4ws")
-CONVENTIONS = ("reference", "outer-front")
+RUN_PROTOCOLS = ("straight", *steering.MODES, "steady")  # the protocol field of a [[run]]
 # Channels a fit compares with the model (CSV column = model output).
 TARGETS = ("front_axle_torque_Nm", "rear_axle_torque_Nm")
 ADDED = {"added_mass_kg": "mass_kg", "added_x_m": "x_m", "added_y_m": "y_m", "added_h_m": "h_m"}
@@ -266,8 +265,8 @@ def _run(root: Path, where: str, table: dict) -> Run:
             _err(where, f"{key} must be a non-empty string")
     rid, protocol = table["id"], table["protocol"]
     where = f"{where} (id {rid!r})"
-    if protocol not in PROTOCOLS:
-        _err(where, f"unknown protocol {protocol!r}; known: {', '.join(PROTOCOLS)}")
+    if protocol not in RUN_PROTOCOLS:
+        _err(where, f"unknown protocol {protocol!r}; known: {', '.join(RUN_PROTOCOLS)}")
     settings = {}
     for key, (default, lo, hi) in RUN_NUMBERS.items():
         if key in table:
@@ -275,12 +274,12 @@ def _run(root: Path, where: str, table: dict) -> Run:
         elif default is not None:
             settings[key] = default
     conv = table.get("radius_convention", "reference")
-    if conv not in CONVENTIONS:
-        _err(where, f"radius_convention {conv!r} is not one of {', '.join(CONVENTIONS)}")
+    if conv not in steering.CONVENTIONS:
+        _err(where, f"radius_convention {conv!r} is not one of {', '.join(steering.CONVENTIONS)}")
     settings["radius_convention"] = conv
-    if protocol in ("fws", "4ws") and "radius_m" not in settings:
+    if protocol in steering.MODES and "radius_m" not in settings:
         _err(where, f"protocol {protocol} needs radius_m (the seed study's radii: 8.8, 6.6, 4.7 m)")
-    if protocol not in ("fws", "4ws") and "radius_m" in settings:
+    if protocol not in steering.MODES and "radius_m" in settings:
         _err(where, f"radius_m applies to protocol fws or 4ws, not {protocol}")
     added = table.get("added_mass", [])
     if not isinstance(added, list):

@@ -14,7 +14,7 @@ import numpy as np
 
 from tdyn.identify import dataset, optimize, parameters, report, residuals, uncertainty
 from tdyn import files
-from tdyn.params import load_vehicle
+from tdyn.params import BEKKER_ONLY, load_vehicle
 
 CHECKPOINT = "checkpoint.json"
 
@@ -59,7 +59,7 @@ def prepare(folder, config: FitConfig):
     names = config.free or (parameters.DEFAULT_FREE_BEKKER if params.ground.type == "bekker" else parameters.DEFAULT_FREE)
     free = parameters.parse_free(names, params.ground.type, config.priors)
     if params.ground.type == "hard":
-        bekker = [f.name for f in free if f.name.split(".")[1] in ("n", "k_c_N_per_m_n1", "k_phi_N_per_m_n2")]
+        bekker = [f.name for f in free if f.name.split(".")[1] in BEKKER_ONLY]
         if bekker:
             raise parameters.FreeError(f"--free {bekker[0]}: a Bekker field, but the vehicle's ground.type is 'hard'")
     problem = residuals.build(ds, params, free, config.offsets, config.gain, config.huber, config.dt_s, config.backend)

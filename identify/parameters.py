@@ -37,7 +37,6 @@ SOIL_RANGES: dict[str, tuple[float, float]] = {
     "ground.phi_deg": (10.0, 45.0),
     "ground.K_m": (0.002, 0.05),
 }
-TRANSFORMS = ("logit", "log", "none")
 
 
 class FreeError(ValueError):

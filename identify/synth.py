@@ -31,7 +31,7 @@ import numpy as np
 
 from tdyn.identify import residuals
 from tdyn.identify.dataset import RUN_NUMBERS, Run
-from tdyn import files, simulate
+from tdyn import files, simulate, steering
 from tdyn.params import ParamError, apply_overrides, from_dict, read_toml
 from tdyn.vehicle import initial_state
 
@@ -42,7 +42,7 @@ PROGRAMME = (
     [{"id": "straight", "protocol": "straight"},
      {"id": "block-rear", "protocol": "straight", "added_mass": [{**BLOCK, "x_m": BLOCK_X_M["rear"]}]},
      {"id": "block-front", "protocol": "straight", "added_mass": [{**BLOCK, "x_m": BLOCK_X_M["front"]}]}]
-    + [{"id": f"{mode}-{R:g}m", "protocol": mode, "radius_m": R} for mode in ("fws", "4ws") for R in RADII_M]
+    + [{"id": f"{mode}-{R:g}m", "protocol": mode, "radius_m": R} for mode in steering.MODES for R in RADII_M]
 )
 NOISE_DEFAULTS = {"white_Nm": 20.0, "offset_Nm": 30.0, "road_Nm": 40.0, "road_band_Hz": [0.5, 3.0]}
 RATE_HZ = 100.0
