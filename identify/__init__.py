@@ -20,7 +20,5 @@ from tdyn.identify.optimize import Options, ResumeError
 from tdyn.identify.parameters import FreeError
 from tdyn.identify.synth import SynthError, synthesize
 
-ERRORS = (DatasetError, FreeError, SynthError, ResumeError)
-
-__all__ = ["DatasetError", "ERRORS", "FitConfig", "FreeError", "Options", "ResumeError", "SynthError", "fit",
+__all__ = ["DatasetError", "FitConfig", "FreeError", "Options", "ResumeError", "SynthError", "fit",
            "load_dataset", "prepare", "synthesize"]

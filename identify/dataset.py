@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from tdyn import steering
-from tdyn.params import SCHEMA
+from tdyn.params import SCHEMA, ParamError
 
 RUN_PROTOCOLS = ("straight", *steering.MODES, "steady")  # the protocol field of a [[run]]
 # Channels a fit compares with the model (CSV column = model output).
@@ -60,7 +60,7 @@ RUN_KEYS = {"id", "file", "protocol", "radius_convention", "added_mass", "set", 
 TOP_KEYS = {"name", "vehicle", "synthetic", "provenance", "sigma_Nm", "dt_s", "truth", "noise", "run"}
 
 
-class DatasetError(ValueError):
+class DatasetError(ParamError):
     """A dataset that cannot be used: the message is one line naming the file, run, column and range."""
 
 
@@ -356,6 +356,28 @@ def check_vehicle(ds: Dataset, params) -> None:
     """Checks that need the vehicle: steady runs with a prescribed speed, time series with a drive."""
     if not ds.runs[0].steady and params.driveline.drive == "torque":
         _err(ds.vehicle, "driveline.drive = 'torque' cannot follow a logged protocol; use 'speed' or 'hydrostatic'")
+
+
+def describe(ds: Dataset, params) -> str:
+    """A listing of the dataset (what `tdyn check` prints): its kind and vehicle, the targets, the
+    residual weight sigma_Nm [N m] and simulation grid dt_s [s] (the dataset's, else the vehicle's
+    sim.dt_s), then one line per run: protocol, radius, duration, samples and peak front-axle torque,
+    or a steady run's points and condition columns."""
+    lines = [f"{ds.root}: dataset {ds.name!r}, {'SYNTHETIC' if ds.synthetic else 'measured'}, vehicle {ds.vehicle}",
+             f"  {len(ds.runs)} runs, targets {', '.join(ds.targets)}; residual weight sigma = {ds.sigma_Nm:g} N m; "
+             f"simulation grid dt = {ds.dt_s or float(params.sim.dt_s):g} s"]
+    for r in ds.runs:
+        if r.steady:
+            lines.append(f"  {r.id:<14} steady      {len(r.points)} points  conditions: {', '.join(r.conditions) or '-'}")
+            continue
+        peak = float(abs(r.channels["front_axle_torque_Nm"]).max())
+        extra = f" R {r.settings['radius_m']:g} m" if "radius_m" in r.settings else ""
+        blocks = f", {len(r.added_mass)} added mass(es)" if r.added_mass else ""
+        lines.append(f"  {r.id:<14} {r.protocol:<5}{extra:<9} {r.duration_s:6.1f} s  {r.time_s.size:6d} samples  "
+                     f"peak |front| {peak:7.0f} N m{blocks}")
+    if ds.truth:
+        lines.append(f"  truth: {ds.truth}")
+    return "\n".join(lines)
 
 
 def grid(ds: Dataset, dt_s: float) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:

@@ -61,7 +61,7 @@ def prepare(folder, config: FitConfig):
     if params.ground.type == "hard":
         bekker = [f.name for f in free if f.name.split(".")[1] in BEKKER_ONLY]
         if bekker:
-            raise parameters.FreeError(f"--free {bekker[0]}: a Bekker field, but the vehicle's ground.type is 'hard'")
+            raise parameters.FreeError(f"{bekker[0]}: a Bekker field, but the vehicle's ground.type is 'hard'", "free")
     problem = residuals.build(ds, params, free, config.offsets, config.gain, config.huber, config.dt_s, config.backend)
     X0 = problem.x0(parameters.multistart(free, params, config.multistart))
     return problem, X0

@@ -42,6 +42,7 @@ import numpy as np
 
 from tdyn.identify.residuals import Problem, _evaluate, evaluate
 from tdyn import files
+from tdyn.params import ParamError
 
 OPTIMIZERS = ("lm", "adam", "lbfgs")
 ACCEPT = 1e-4
@@ -88,8 +89,8 @@ class FitState:
                    [list(h) for h in d["history"]], d.get("opt_state"))
 
 
-class ResumeError(ValueError):
-    """A checkpoint that does not belong to this fit (one line)."""
+class ResumeError(ParamError):
+    """A checkpoint that is missing or belongs to another fit (one line, about the argument "resume")."""
 
 
 def fingerprint(problem: Problem, options: Options, X0: np.ndarray) -> str:
@@ -291,11 +292,11 @@ def run(problem: Problem, X0: np.ndarray, options: Options, checkpoint: Path | N
     state = initial_state(X0, options)
     if resume:
         if checkpoint is None or not checkpoint.is_file():
-            raise ResumeError(f"--resume: no checkpoint at {checkpoint}; run the fit without --resume first")
+            raise ResumeError(f"found no checkpoint at {checkpoint}; run the fit afresh first", "resume")
         saved = json.loads(checkpoint.read_text())
         if saved.get("fingerprint") != key:
-            raise ResumeError(f"--resume: {checkpoint} belongs to a different fit (dataset, vehicle, free set or "
-                              "options changed); run without --resume to start over")
+            raise ResumeError(f"found {checkpoint} of a different fit (dataset, vehicle, free set or options "
+                              "changed); start the fit afresh", "resume")
         state = FitState.from_json(saved)
 
     def step(st: FitState, seconds: float):

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tdyn.params import CLASS_RANGES, SCHEMA, get_field
+from tdyn.params import CLASS_RANGES, SCHEMA, ParamError, get_field
 
 DEFAULT_FREE = ("ground.K_m", "ground.phi_deg", "ground.f_r", "tire.k_z_N_per_m", "tire.eta_r",
                 "body.cog_x_m", "body.cog_y_m")
@@ -39,8 +39,9 @@ SOIL_RANGES: dict[str, tuple[float, float]] = {
 }
 
 
-class FreeError(ValueError):
-    """A bad --free / --prior specification (one line)."""
+class FreeError(ParamError):
+    """A bad free-parameter or prior specification (one line); `argument` is "free", "priors" or
+    "multistart", the argument of parse_free / multistart at fault."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,18 +73,18 @@ def _check_name(name: str) -> None:
     parts = name.split(".")
     if len(parts) != 2 or parts[0] not in SCHEMA or parts[1] not in SCHEMA[parts[0]] or parts[0] == "body.added_mass":
         known = ", ".join(f"{s}.{k}" for s in ("body", "tire", "ground") for k in SCHEMA[s])
-        raise FreeError(f"--free {name}: unknown vehicle field; numeric fields such as {known}")
+        raise FreeError(f"{name}: unknown vehicle field; numeric fields such as {known}", "free")
     if parts[0] == "sim":
-        raise FreeError(f"--free {name}: simulation settings are not physical parameters")
+        raise FreeError(f"{name}: simulation settings are not physical parameters", "free")
 
 
-def _range(text: str, what: str) -> tuple[float, float]:
+def _range(text: str, name: str) -> tuple[float, float]:
     try:
         a, b = (float(x) for x in text.split(":"))
     except ValueError:
-        raise FreeError(f"{what}: expected LO:HI (two numbers), got {text!r}") from None
+        raise FreeError(f"{name}: expected LO:HI (two numbers), got {text!r}", "free") from None
     if math.isnan(a) or math.isnan(b) or not a < b:
-        raise FreeError(f"{what}: the range {text!r} needs LO < HI")
+        raise FreeError(f"{name}: the range {text!r} needs LO < HI", "free")
     return a, b
 
 
@@ -95,23 +96,23 @@ def parse_free(specs, ground_type: str = "hard", priors=()) -> tuple[Free, ...]:
         name = name.strip()
         _check_name(name)
         if name in out:
-            raise FreeError(f"--free {name}: named twice")
-        lo, hi = _range(rng, f"--free {name}") if rng else default_bounds(name, ground_type)
+            raise FreeError(f"{name}: named twice", "free")
+        lo, hi = _range(rng, name) if rng else default_bounds(name, ground_type)
         out[name] = Free(name, lo, hi)
     for spec in priors:
         name, _, rng = spec.partition("=")
         name = name.strip()
         if name not in out:
-            raise FreeError(f"--prior {name}: not a free parameter (free: {', '.join(out)})")
+            raise FreeError(f"{name}: not a free parameter (free: {', '.join(out)})", "priors")
         try:
             mean, sd = (float(x) for x in rng.split(":"))
         except ValueError:
-            raise FreeError(f"--prior {name}: expected MEAN:SD, got {rng!r}") from None
+            raise FreeError(f"{name}: expected MEAN:SD, got {rng!r}", "priors") from None
         if not (math.isfinite(mean) and math.isfinite(sd) and sd > 0):
-            raise FreeError(f"--prior {name}: needs a finite mean and SD > 0, got {rng!r}")
+            raise FreeError(f"{name}: needs a finite mean and SD > 0, got {rng!r}", "priors")
         out[name] = dataclasses.replace(out[name], prior_mean=mean, prior_sd=sd)
     if not out:
-        raise FreeError("--free: name at least one parameter")
+        raise FreeError("names no parameter; name at least one", "free")
     return tuple(out.values())
 
 
@@ -200,6 +201,6 @@ def multistart(free: tuple[Free, ...], params, n: int) -> np.ndarray:
         return first[None, :]
     lo, hi = bounds(free)
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-        raise FreeError("--multistart needs finite bounds on every free parameter")
+        raise FreeError("needs finite bounds on every free parameter", "multistart")
     s = 0.05 + 0.9 * halton(n - 1, len(free))
     return np.concatenate([first[None, :], lo + s * (hi - lo)], axis=0)

@@ -10,6 +10,7 @@ keyed by the dotted field names. traces.npz holds the measured and fitted channe
 from __future__ import annotations
 
 import io
+import json
 import math
 from pathlib import Path
 
@@ -159,6 +160,14 @@ def write_traces(path: Path, tr: dict) -> None:
     buf = io.BytesIO()
     np.savez(buf, **tr)
     files.atomic_write_bytes(path, buf.getvalue())
+
+
+def load(folder) -> tuple[dict, dict | None]:
+    """What a fit wrote to `folder`: fit.json as a dict, and traces.npz as a mapping of arrays (None
+    when the folder has no traces.npz). Raises FileNotFoundError without fit.json."""
+    folder = Path(folder)
+    fit = json.loads((folder / "fit.json").read_text())
+    return fit, dict(np.load(folder / "traces.npz")) if (folder / "traces.npz").is_file() else None
 
 
 def summary_table(fit: dict) -> str:

@@ -48,36 +48,36 @@ NOISE_DEFAULTS = {"white_Nm": 20.0, "offset_Nm": 30.0, "road_Nm": 40.0, "road_ba
 RATE_HZ = 100.0
 
 
-class SynthError(ValueError):
-    """A bad truth or noise file (one line)."""
+class SynthError(ParamError):
+    """A bad truth or noise file (one line); `argument` "noise" when read_noise's file is missing."""
 
 
-def read_noise(path: str | None) -> dict:
-    """The noise model: NOISE_DEFAULTS updated from a NOISE.toml file; "none" gives no noise."""
-    if path == "none":
+def read_noise(noise: str | None) -> dict:
+    """The noise model: NOISE_DEFAULTS updated from the NOISE.toml file `noise`; "none" gives no noise."""
+    if noise == "none":
         return {"white_Nm": 0.0, "offset_Nm": 0.0, "road_Nm": 0.0, "road_band_Hz": NOISE_DEFAULTS["road_band_Hz"]}
-    noise = dict(NOISE_DEFAULTS)
-    if path is None:
-        return noise
+    model = dict(NOISE_DEFAULTS)
+    if noise is None:
+        return model
     try:
-        raw = tomllib.loads(Path(path).read_text())
+        raw = tomllib.loads(Path(noise).read_text())
     except FileNotFoundError:
-        raise SynthError(f"{path}: no such noise file (or pass --noise none)") from None
+        raise SynthError(f"{noise}: no such file (a NOISE.toml, or none for noise-free logs)", "noise") from None
     except tomllib.TOMLDecodeError as err:
-        raise SynthError(f"{path}: malformed TOML: {err}") from None
+        raise SynthError(f"{noise}: malformed TOML: {err}") from None
     for key, v in raw.items():
         if key not in NOISE_DEFAULTS:
-            raise SynthError(f"{path}: unknown noise field {key!r}; known: {', '.join(NOISE_DEFAULTS)}")
+            raise SynthError(f"{noise}: unknown noise field {key!r}; known: {', '.join(NOISE_DEFAULTS)}")
         if key == "road_band_Hz":
             if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v)
                     and 0 < v[0] < v[1] < RATE_HZ / 2):
-                raise SynthError(f"{path}: road_band_Hz must be [lo, hi] with 0 < lo < hi < {RATE_HZ / 2:g} Hz, got {v!r}")
-            noise[key] = [float(x) for x in v]
+                raise SynthError(f"{noise}: road_band_Hz must be [lo, hi] with 0 < lo < hi < {RATE_HZ / 2:g} Hz, got {v!r}")
+            model[key] = [float(x) for x in v]
         else:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1e4:
-                raise SynthError(f"{path}: {key} = {v!r} is outside the valid range [0, 10000] N m")
-            noise[key] = float(v)
-    return noise
+                raise SynthError(f"{noise}: {key} = {v!r} is outside the valid range [0, 10000] N m")
+            model[key] = float(v)
+    return model
 
 
 def truth_vehicle(vehicle: Path, truth: Path, overrides=()):

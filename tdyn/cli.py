@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -428,22 +429,23 @@ def cmd_check(args) -> int:
     ds = dataset.load(args.dataset)
     params = load_vehicle(ds.vehicle)
     dataset.check_vehicle(ds, params)
-    print(f"{ds.root}: dataset {ds.name!r}, {'SYNTHETIC' if ds.synthetic else 'measured'}, vehicle {ds.vehicle}")
-    print(f"  {len(ds.runs)} runs, targets {', '.join(ds.targets)}; residual weight sigma = {ds.sigma_Nm:g} N m; "
-          f"simulation grid dt = {ds.dt_s or float(params.sim.dt_s):g} s")
-    for r in ds.runs:
-        if r.steady:
-            print(f"  {r.id:<14} steady      {len(r.points)} points  conditions: {', '.join(r.conditions) or '-'}")
-        else:
-            peak = float(abs(r.channels['front_axle_torque_Nm']).max())
-            extra = f" R {r.settings['radius_m']:g} m" if "radius_m" in r.settings else ""
-            blocks = f", {len(r.added_mass)} added mass(es)" if r.added_mass else ""
-            print(f"  {r.id:<14} {r.protocol:<5}{extra:<9} {r.duration_s:6.1f} s  {r.time_s.size:6d} samples  "
-                  f"peak |front| {peak:7.0f} N m{blocks}")
-    if ds.truth:
-        print(f"  truth: {ds.truth}")
+    print(dataset.describe(ds, params))
     print("ok")
     return 0
+
+
+def _synth_command(args) -> str:
+    """This synth command, rebuilt from its parsed arguments for the provenance (--rate-hz and --set
+    only when given)."""
+    from tdyn.identify import synth
+
+    words = ["tdyn", "synth", args.vehicle, "--truth", args.truth]
+    words += ["--noise", args.noise] if args.noise is not None else []
+    words += ["--seed", str(args.seed)]
+    words += ["--rate-hz", f"{args.rate_hz:g}"] if args.rate_hz != synth.RATE_HZ else []
+    for item in args.set:
+        words += ["--set", item]
+    return shlex.join([*words, "--record-command", "--out", args.out])
 
 
 def cmd_synth(args) -> int:
@@ -451,29 +453,29 @@ def cmd_synth(args) -> int:
 
     out = synth.synthesize(Path(args.vehicle), Path(args.truth), synth.read_noise(args.noise), args.seed, Path(args.out),
                            rate_hz=args.rate_hz, overrides=_overrides(args.set),
-                           command=" ".join(["tdyn", "synth", *sys.argv[2:]]) if args.record_command else "",
+                           command=_synth_command(args) if args.record_command else "",
                            noise_file=Path(args.noise) if args.noise not in (None, "none") else None)
     print(f"wrote {out}/ ({len(synth.PROGRAMME)} runs, SYNTHETIC); check it with: tdyn check {out}")
     return 0
 
 
 def cmd_report(args) -> int:
-    import json
-
     from tdyn.identify import report
 
     d = Path(args.dir)
     if not (d / "fit.json").is_file():
         raise CliError(f"{d}: no fit.json (run tdyn fit ... --out {d} first)")
-    fit = json.loads((d / "fit.json").read_text())
+    fit, traces = report.load(d)
     print(report.summary_table(fit))
-    if (d / "traces.npz").is_file():
-        report.plots(d, fit, np.load(d / "traces.npz"))
+    if traces is not None:
+        report.plots(d, fit, traces)
         print(f"redrew the plots in {d}/")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from tdyn.identify.optimize import OPTIMIZERS
+
     p = argparse.ArgumentParser(
         prog="tdyn",
         description="Differentiable drive-system dynamics of AWD machines without a centre differential.",
@@ -595,7 +597,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--prior", action="append", default=[], metavar="FIELD=MEAN:SD", help="Gaussian prior on a free field")
     f.add_argument("--multistart", type=int, default=1, metavar="N",
                    help="N starts: the vehicle file's values, then a Halton sample of the bounds (default 1)")
-    f.add_argument("--optimizer", choices=["lm", "adam", "lbfgs"], default="lm", help="default lm (Levenberg-Marquardt)")
+    f.add_argument("--optimizer", choices=OPTIMIZERS, default="lm", help="default lm (Levenberg-Marquardt)")
     f.add_argument("--max-iterations", type=int, default=100, metavar="N", help="iteration budget (default 100)")
     f.add_argument("--no-offsets", action="store_true", help="no per-run sensor offsets on the front-axle torque")
     f.add_argument("--gain", action="store_true", help="fit a common gain of the front-axle torque sensor")
@@ -642,22 +644,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# The library argument an error names (ParamError.argument) -> the flag that sets it.
+FLAGS = {"grid": "--grid", "outputs": "--outputs", "overrides": "--set", "free": "--free", "priors": "--prior",
+         "resume": "--resume", "multistart": "--multistart", "optimizer": "--optimizer", "noise": "--noise"}
+
+
 def _cpu_devices() -> None:
-    """Expose the CPU cores as JAX devices (before JAX starts), so a fit spreads its runs (a sweep its
-    design points) over them."""
+    """Expose the CPU cores as JAX devices, so a fit spreads its runs (a sweep its design points) over
+    them: JAX's jax_num_cpu_devices, which holds only until the backend starts (an in-process caller
+    may have started it: then its devices stay). An XLA_FLAGS device count set by the user wins."""
     import os
 
-    # Importing jax does not start its backend (the tdyn package imports jax before main runs); only a
-    # started backend has read XLA_FLAGS already.
-    try:
-        from jax._src.xla_bridge import backends_are_initialized
-    except ImportError:  # a JAX without it: assume started once imported
-        def backends_are_initialized():
-            return "jax" in sys.modules
-    if backends_are_initialized() or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+    import jax
+
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return
     n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:  # the backend has started already
+        pass
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -670,13 +676,9 @@ def main(argv: list[str] | None = None) -> int:
     # Compiled programs are cached on disk, so a second run of the same job skips the compile.
     jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "tdyn" / "jax"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    errors: tuple = (ParamError, CliError)
-    if args.command in ("fit", "check", "synth", "report"):
-        from tdyn import identify
-
-        errors += identify.ERRORS
     try:
         return args.func(args)
-    except errors as err:
-        print(f"tdyn: error: {err}", file=sys.stderr)
+    except (ParamError, CliError) as err:
+        text = f"{FLAGS[err.argument]} {err.detail}" if getattr(err, "argument", None) in FLAGS else str(err)
+        print(f"tdyn: error: {text}", file=sys.stderr)
         return 2

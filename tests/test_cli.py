@@ -204,3 +204,28 @@ def test_python_m_tdyn_help():
                           timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert "simulate" in proc.stdout and proc.stdout.startswith("usage: tdyn")
+
+
+def test_fit_and_sweep_expose_the_cpu_cores_as_devices(tmp_path):
+    """`tdyn fit` and `tdyn sweep` set JAX's CPU device count to the core count before JAX starts."""
+    import os
+
+    code = ("import jax\nfrom tdyn import cli\n"
+            "cli.cmd_fit = cli.cmd_sweep = lambda args: print(jax.device_count()) or 0\n"
+            "cli.main(['fit', 'x', '--out', 'y'])\ncli.main(['sweep', 'v.toml', '--grid', 'a=1', '--out', 'y'])\n")
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == [str(len(os.sched_getaffinity(0)))] * 2
+
+
+def test_library_errors_print_the_flag_of_their_argument(tmp_path):
+    out = tmp_path / "out"
+    line = assert_refused(*run_cli(["fit", str(ROOT / "data/paper2019"), "--free", "ground.K_m", "ground.K_m",
+                                    "--out", str(out)]), out)
+    assert line == "tdyn: error: --free ground.K_m: named twice"
+    line = assert_refused(*run_cli(["fit", str(ROOT / "data/paper2019"), "--free", "ground.K_m",
+                                    "--prior", "ground.f_r=0.02:0.005", "--out", str(out)]), out)
+    assert line == "tdyn: error: --prior ground.f_r: not a free parameter (free: ground.K_m)"
+    assert set(cli.FLAGS) >= {"grid", "outputs", "overrides", "free", "priors", "resume", "multistart"}
