@@ -200,13 +200,13 @@ def single_point_fun(problem):
 
 
 def worker_tdyn(args, problem, X0) -> dict:
-    from tdyn.identify import optimize, residuals
+    from tdyn.identify import lm, optimize, residuals
 
     options = optimize.Options()
     if args.max_iterations:
         options = dataclasses.replace(options, max_iterations=args.max_iterations)
     timed = Timed(residuals.evaluate, key=lambda problem, X, with_jacobian=True: (np.shape(X), with_jacobian))
-    optimize.evaluate = timed  # optimize calls residuals.evaluate under this name
+    lm.evaluate = timed  # identify.lm calls residuals.evaluate under this name
 
     def progress(state, seconds):
         sys.stderr.write(f"  tdyn LM iteration {state.iteration:3d}  cost {float(state.cost[0]):.10g}  "

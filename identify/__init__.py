@@ -3,7 +3,10 @@
     dataset       the dataset folder (dataset.toml + CSV logs): loading, validation, resampling
     parameters    free parameters: bounds, transforms, priors, multistart samples
     residuals     model against measurement for all runs at once (vmap, masks, one compile)
-    optimize      Levenberg-Marquardt on forward-mode Jacobians, optax, multistart, checkpoints
+    fit_state     the immutable fit state (a pytree) and its JSON checkpoint
+    lm            Levenberg-Marquardt on forward-mode Jacobians, all starts in lock step (init / step)
+    optax_fit     adam and L-BFGS from optax on reverse-mode gradients (init / step)
+    optimize      the driver: OPTIMIZERS, Options, the loop that steps, checkpoints and resumes
     uncertainty   covariance, intervals, correlations, identifiability (SVD)
     synth         synthetic campaigns with a documented noise model
     report        fit.json, the fitted vehicle TOML, plots, the summary table
@@ -14,11 +17,14 @@ sets it; in a notebook call `jax.config.update("jax_enable_x64", True)` first.
 """
 
 from tdyn.identify.dataset import DatasetError
+from tdyn.identify.dataset import describe as describe_dataset
 from tdyn.identify.dataset import load as load_dataset
+from tdyn.identify.fit_state import FitState
 from tdyn.identify.job import FitConfig, fit, prepare
 from tdyn.identify.optimize import Options, ResumeError
 from tdyn.identify.parameters import FreeError
+from tdyn.identify.report import load as load_fit
 from tdyn.identify.synth import SynthError, synthesize
 
-__all__ = ["DatasetError", "FitConfig", "FreeError", "Options", "ResumeError", "SynthError", "fit",
-           "load_dataset", "prepare", "synthesize"]
+__all__ = ["DatasetError", "FitConfig", "FitState", "FreeError", "Options", "ResumeError", "SynthError",
+           "describe_dataset", "fit", "load_dataset", "load_fit", "prepare", "synthesize"]

@@ -6,7 +6,6 @@ analyse the uncertainty at the best optimum and write everything atomically.
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
@@ -14,7 +13,9 @@ import numpy as np
 
 from tdyn.identify import dataset, optimize, parameters, report, residuals, uncertainty
 from tdyn import files
+from tdyn.identify.fit_state import FitState
 from tdyn.params import BEKKER_ONLY, load_vehicle
+from tdyn.progress import bar as progress_bar
 
 CHECKPOINT = "checkpoint.json"
 
@@ -35,21 +36,19 @@ class FitConfig:
 
 
 class Progress:
-    """One line per iteration on stderr: a bar over the iteration budget, the best cost and timing."""
+    """The fit's progress bar on stderr (tdyn.progress): one update per iteration over the budget, with
+    the best cost, the smallest damping lambda and how many starts have stopped."""
 
-    def __init__(self, max_iterations: int, stream=sys.stderr, width: int = 24):
-        self.max, self.stream, self.width = max_iterations, stream, width
-        self.t0 = time.perf_counter()
+    def __init__(self, max_iterations: int, stream=None):
+        self.bar = progress_bar(max_iterations, "fit", "it", stream)
 
-    def __call__(self, state: optimize.FitState, seconds: float) -> None:
-        k = state.iteration
-        filled = int(round(self.width * min(k, self.max) / self.max))
-        done = int(np.sum(state.done))
-        best = float(np.min(state.cost))
-        self.stream.write(f"  [{'#' * filled}{'.' * (self.width - filled)}] iteration {k:3d}/{self.max}  "
-                          f"cost {best:.6g}  lambda {float(np.min(state.lam)):.2g}  "
-                          f"{done}/{state.x.shape[0]} stopped  {seconds:.1f} s/it  ({time.perf_counter() - self.t0:.0f} s)\n")
-        self.stream.flush()
+    def __call__(self, state: FitState, seconds: float) -> None:
+        self.bar.set_postfix_str(f"cost {float(np.min(state.cost)):.6g}  lambda {float(np.min(state.lam)):.2g}  "
+                                 f"{int(np.sum(state.done))}/{state.x.shape[0]} stopped", refresh=False)
+        self.bar.update(state.iteration - self.bar.n)
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def prepare(folder, config: FitConfig):
@@ -74,8 +73,12 @@ def fit(folder, out, config: FitConfig = FitConfig(), resume: bool = False, prog
     t0 = time.perf_counter()
     out = Path(out)
     problem, X0 = prepared or prepare(folder, config)
-    cb = Progress(config.options.max_iterations) if progress else None
-    state, r, J, y = optimize.run(problem, X0, config.options, out / CHECKPOINT, resume, cb)
+    bar = Progress(config.options.max_iterations) if progress else None
+    try:
+        state, r, J, y = optimize.run(problem, X0, config.options, out / CHECKPOINT, resume, bar)
+    finally:
+        if bar is not None:
+            bar.close()
     P = problem.n_phys
     theta = np.asarray(parameters.to_theta(problem.static.free, state.x[:, :P]))
     same = optimize.same_optimum(state, theta)

@@ -207,68 +207,79 @@ def summary_table(fit: dict) -> str:
     return "\n".join(lines)
 
 
-def plots(out: Path, fit: dict, tr) -> None:
-    """measured_vs_model.png, residuals.png, cost.png, correlation.png in out, from the traces
-    (the mapping `traces` returns, or traces.npz loaded)."""
+def _steady_plots(out: Path, targets, labels, meas, model, mask) -> None:
+    """measured_vs_model.png and residuals.png of steady targets: one marker per point and channel."""
     import matplotlib.pyplot as plt
 
     from tdyn.plots import save
 
-    t, meas, model, mask = tr["t"], tr["measured"], tr["model"], tr["mask"] > 0
-    labels, targets = [str(s) for s in tr["labels"]], [str(s) for s in tr["targets"]]
-    steady = t.size == 1
-    if steady:
-        fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
-        xs = np.arange(len(labels))
-        for c, name in enumerate(targets):
-            m = mask[c, :, 0]
-            ax.plot(xs[m], meas[c, m, 0], "o", ms=9, mfc="none", label=f"{name} target")
-            ax.plot(xs[m], model[c, m, 0], "x", ms=9, label=f"{name} fitted model")
-        ax.set_xticks(xs, labels, rotation=20, ha="right")
-        ax.set_ylabel("torque [N m]")
-        ax.set_title("steady targets and the fitted model")
-        ax.legend()
-        ax.grid(alpha=0.3)
-        save(fig, out / "measured_vs_model.png")
-        fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
-        for c, name in enumerate(targets):
-            m = mask[c, :, 0]
-            ax.bar(xs[m] + 0.2 * c, (model - meas)[c, m, 0], width=0.2, label=name)
-        ax.set_xticks(xs, labels, rotation=20, ha="right")
-        ax.set_ylabel("model - target [N m]")
-        ax.axhline(0, color="k", lw=0.8)
-        ax.legend()
-        save(fig, out / "residuals.png")
-    else:
-        R = len(labels)
-        cols = min(3, R)
-        rows = math.ceil(R / cols)
-        for kind in ("measured_vs_model", "residuals"):
-            fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.6 * rows), squeeze=False, sharex=True,
-                                     constrained_layout=True)
-            for j in range(rows * cols):
-                ax = axes.flat[j]
-                if j >= R:
-                    ax.axis("off")
-                    continue
-                m = mask[0, j]
-                if kind == "measured_vs_model":
-                    ax.plot(t[m], meas[0, j, m], color="0.6", lw=0.6, label="measured")
-                    ax.plot(t[m], model[0, j, m], color="C3", lw=1.2, label="fitted model")
-                    ax.set_ylabel("front-axle torque [N m]", fontsize=8)
-                else:
-                    ax.plot(t[m], meas[0, j, m] - model[0, j, m], color="C0", lw=0.6)
-                    ax.axhline(0, color="k", lw=0.8)
-                    ax.set_ylabel("measured - model [N m]", fontsize=8)
-                ax.set_title(labels[j], fontsize=9)
-                ax.grid(alpha=0.3)
-                if j >= R - cols:
-                    ax.set_xlabel("time [s]")
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    xs = np.arange(len(labels))
+    for c, name in enumerate(targets):
+        m = mask[c, :, 0]
+        ax.plot(xs[m], meas[c, m, 0], "o", ms=9, mfc="none", label=f"{name} target")
+        ax.plot(xs[m], model[c, m, 0], "x", ms=9, label=f"{name} fitted model")
+    ax.set_xticks(xs, labels, rotation=20, ha="right")
+    ax.set_ylabel("torque [N m]")
+    ax.set_title("steady targets and the fitted model")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    save(fig, out / "measured_vs_model.png")
+    fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
+    for c, name in enumerate(targets):
+        m = mask[c, :, 0]
+        ax.bar(xs[m] + 0.2 * c, (model - meas)[c, m, 0], width=0.2, label=name)
+    ax.set_xticks(xs, labels, rotation=20, ha="right")
+    ax.set_ylabel("model - target [N m]")
+    ax.axhline(0, color="k", lw=0.8)
+    ax.legend()
+    save(fig, out / "residuals.png")
+
+
+def _time_series_plots(out: Path, t, labels, meas, model, mask) -> None:
+    """measured_vs_model.png and residuals.png of time-series runs: one panel per run, front-axle
+    torque [N m] over time [s]."""
+    import matplotlib.pyplot as plt
+
+    from tdyn.plots import save
+
+    R = len(labels)
+    cols = min(3, R)
+    rows = math.ceil(R / cols)
+    for kind in ("measured_vs_model", "residuals"):
+        fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.6 * rows), squeeze=False, sharex=True,
+                                 constrained_layout=True)
+        for j in range(rows * cols):
+            ax = axes.flat[j]
+            if j >= R:
+                ax.axis("off")
+                continue
+            m = mask[0, j]
             if kind == "measured_vs_model":
-                axes.flat[0].legend(fontsize=8)
-            fig.suptitle("front-axle torque: measured and fitted model" if kind == "measured_vs_model"
-                         else "residuals (measured - fitted model)")
-            save(fig, out / f"{kind}.png")
+                ax.plot(t[m], meas[0, j, m], color="0.6", lw=0.6, label="measured")
+                ax.plot(t[m], model[0, j, m], color="C3", lw=1.2, label="fitted model")
+                ax.set_ylabel("front-axle torque [N m]", fontsize=8)
+            else:
+                ax.plot(t[m], meas[0, j, m] - model[0, j, m], color="C0", lw=0.6)
+                ax.axhline(0, color="k", lw=0.8)
+                ax.set_ylabel("measured - model [N m]", fontsize=8)
+            ax.set_title(labels[j], fontsize=9)
+            ax.grid(alpha=0.3)
+            if j >= R - cols:
+                ax.set_xlabel("time [s]")
+        if kind == "measured_vs_model":
+            axes.flat[0].legend(fontsize=8)
+        fig.suptitle("front-axle torque: measured and fitted model" if kind == "measured_vs_model"
+                     else "residuals (measured - fitted model)")
+        save(fig, out / f"{kind}.png")
+
+
+def _cost_plot(out: Path, fit: dict) -> None:
+    """cost.png: the cost history F = |r|^2 / 2 [-] of the best start, log scale."""
+    import matplotlib.pyplot as plt
+
+    from tdyn.plots import save
+
     fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
     hist = np.asarray(fit["cost_history"])
     ax.semilogy(np.arange(hist.size), np.maximum(hist, 1e-300), "o-")
@@ -277,6 +288,14 @@ def plots(out: Path, fit: dict, tr) -> None:
     ax.set_title(f"cost history ({fit['optimizer']}, stopped on {fit['stop_reason']})")
     ax.grid(alpha=0.3, which="both")
     save(fig, out / "cost.png")
+
+
+def _correlation_plot(out: Path, fit: dict) -> None:
+    """correlation.png: the parameter correlation matrix [-], each entry written in its cell."""
+    import matplotlib.pyplot as plt
+
+    from tdyn.plots import save
+
     names = fit["correlation"]["names"]
     M = np.array([[np.nan if v is None else v for v in row] for row in fit["correlation"]["matrix"]], float)
     fig, ax = plt.subplots(figsize=(1.0 + 0.8 * len(names), 0.6 + 0.8 * len(names)), constrained_layout=True)
@@ -292,3 +311,15 @@ def plots(out: Path, fit: dict, tr) -> None:
     ax.set_title("parameter correlations")
     save(fig, out / "correlation.png")
 
+
+def plots(out: Path, fit: dict, tr) -> None:
+    """measured_vs_model.png, residuals.png, cost.png, correlation.png in out, from the traces
+    (the mapping `traces` returns, or traces.npz loaded)."""
+    t, meas, model, mask = tr["t"], tr["measured"], tr["model"], tr["mask"] > 0
+    labels, targets = [str(s) for s in tr["labels"]], [str(s) for s in tr["targets"]]
+    if t.size == 1:
+        _steady_plots(out, targets, labels, meas, model, mask)
+    else:
+        _time_series_plots(out, t, labels, meas, model, mask)
+    _cost_plot(out, fit)
+    _correlation_plot(out, fit)

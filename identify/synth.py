@@ -14,7 +14,7 @@ Noise model (NOISE.toml; every field optional, defaults in NOISE_DEFAULTS), per 
     road_k   = road_Nm * (|v_k| / v_max) * b_k: b is unit-RMS white noise band-limited to
                road_band_Hz (an ideal band-pass by FFT), scaled by the vehicle speed so the road
                disturbance vanishes at standstill (the idle phase).
-`--noise none` writes noise-free logs. The seed drives numpy's PCG64 generator; the same inputs
+`read_noise("none")` gives noise-free logs. The seed drives numpy's PCG64 generator; the same inputs
 give the same files.
 """
 

@@ -2,14 +2,17 @@
 known truth, identifiability of a lumped pair, checkpoint and resume, the seed study's numbers."""
 
 import csv
+import dataclasses
 import json
 import math
+
+import jax
 
 import numpy as np
 import pytest
 
 from conftest import ROOT, write_toml
-from tdyn.identify import dataset, optimize, parameters as prm, residuals, uncertainty
+from tdyn.identify import dataset, fit_state, lm, optimize, parameters as prm, residuals, uncertainty
 from tdyn.identify.job import FitConfig, prepare
 from tdyn import cli
 from tdyn.params import CLASS_RANGES, load_vehicle, read_toml
@@ -81,6 +84,22 @@ def test_resumed_fit_ends_where_the_uninterrupted_fit_ends(steady_problem, tmp_p
     assert resumed.iteration == whole.iteration
     np.testing.assert_array_equal(resumed.x, whole.x)
     assert resumed.reason == whole.reason
+
+
+def test_the_fit_state_is_an_immutable_pytree_and_a_step_returns_a_new_one(steady_problem):
+    problem, X0 = steady_problem
+    optimizer = lm.levenberg_marquardt(problem, optimize.Options())
+    state = optimizer.init(fit_state.start(X0, 1e-3))
+    before = jax.tree.map(np.copy, state)
+    after = optimizer.step(state)
+    assert (state.iteration, after.iteration) == (0, 1) and after.history.shape == (2, 1)
+    jax.tree.map(np.testing.assert_array_equal, state, before)  # the step left its argument alone
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        state.iteration = 3
+    back = fit_state.FitState.from_json(json.loads(json.dumps(after.to_json("key"))))
+    for name in ("x", "lam", "nu", "cost", "done", "history"):  # exact float round trips
+        np.testing.assert_array_equal(getattr(back, name), getattr(after, name))
+    assert back.reason == after.reason and back.iteration == after.iteration
 
 
 def test_resume_refuses_a_checkpoint_of_another_fit(steady_problem, tmp_path):
