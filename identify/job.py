@@ -20,8 +20,13 @@ from tdyn.progress import bar as progress_bar
 CHECKPOINT = "checkpoint.json"
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class FitConfig:
+    """What to fit and how (the library arguments behind `tdyn fit`'s flags): free fields ("name" or
+    "name=LO:HI") and priors ("name=MEAN:SD"), the number of starts, the nuisance parameters (a sensor
+    offset per run, a common gain), the Huber threshold [sigma], the simulation grid dt_s [s], the
+    starting vehicle with overrides, the model backend and the optimiser options."""
+
     free: tuple[str, ...] | None = None  # None: parameters.DEFAULT_FREE (DEFAULT_FREE_BEKKER on soft soil)
     priors: tuple[str, ...] = ()
     multistart: int = 1
