@@ -32,11 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
-from tdyn.params import SCHEMA
+from tdyn import steering
+from tdyn.params import SCHEMA, ParamError
 
-PROTOCOLS = ("straight", "fws", "4ws", "steady")
-TIME_SERIES = ("straight", "fws", "4ws")
-CONVENTIONS = ("reference", "outer-front")
+RUN_PROTOCOLS = ("straight", *steering.MODES, "steady")  # the protocol field of a [[run]]
 # Channels a fit compares with the model (CSV column = model output).
 TARGETS = ("front_axle_torque_Nm", "rear_axle_torque_Nm")
 ADDED = {"added_mass_kg": "mass_kg", "added_x_m": "x_m", "added_y_m": "y_m", "added_h_m": "h_m"}
@@ -61,7 +60,7 @@ RUN_KEYS = {"id", "file", "protocol", "radius_convention", "added_mass", "set", 
 TOP_KEYS = {"name", "vehicle", "synthetic", "provenance", "sigma_Nm", "dt_s", "truth", "noise", "run"}
 
 
-class DatasetError(ValueError):
+class DatasetError(ParamError):
     """A dataset that cannot be used: the message is one line naming the file, run, column and range."""
 
 
@@ -266,8 +265,8 @@ def _run(root: Path, where: str, table: dict) -> Run:
             _err(where, f"{key} must be a non-empty string")
     rid, protocol = table["id"], table["protocol"]
     where = f"{where} (id {rid!r})"
-    if protocol not in PROTOCOLS:
-        _err(where, f"unknown protocol {protocol!r}; known: {', '.join(PROTOCOLS)}")
+    if protocol not in RUN_PROTOCOLS:
+        _err(where, f"unknown protocol {protocol!r}; known: {', '.join(RUN_PROTOCOLS)}")
     settings = {}
     for key, (default, lo, hi) in RUN_NUMBERS.items():
         if key in table:
@@ -275,12 +274,12 @@ def _run(root: Path, where: str, table: dict) -> Run:
         elif default is not None:
             settings[key] = default
     conv = table.get("radius_convention", "reference")
-    if conv not in CONVENTIONS:
-        _err(where, f"radius_convention {conv!r} is not one of {', '.join(CONVENTIONS)}")
+    if conv not in steering.CONVENTIONS:
+        _err(where, f"radius_convention {conv!r} is not one of {', '.join(steering.CONVENTIONS)}")
     settings["radius_convention"] = conv
-    if protocol in ("fws", "4ws") and "radius_m" not in settings:
+    if protocol in steering.MODES and "radius_m" not in settings:
         _err(where, f"protocol {protocol} needs radius_m (the seed study's radii: 8.8, 6.6, 4.7 m)")
-    if protocol not in ("fws", "4ws") and "radius_m" in settings:
+    if protocol not in steering.MODES and "radius_m" in settings:
         _err(where, f"radius_m applies to protocol fws or 4ws, not {protocol}")
     added = table.get("added_mass", [])
     if not isinstance(added, list):
@@ -357,6 +356,28 @@ def check_vehicle(ds: Dataset, params) -> None:
     """Checks that need the vehicle: steady runs with a prescribed speed, time series with a drive."""
     if not ds.runs[0].steady and params.driveline.drive == "torque":
         _err(ds.vehicle, "driveline.drive = 'torque' cannot follow a logged protocol; use 'speed' or 'hydrostatic'")
+
+
+def describe(ds: Dataset, params) -> str:
+    """A listing of the dataset (what `tdyn check` prints): its kind and vehicle, the targets, the
+    residual weight sigma_Nm [N m] and simulation grid dt_s [s] (the dataset's, else the vehicle's
+    sim.dt_s), then one line per run: protocol, radius, duration, samples and peak front-axle torque,
+    or a steady run's points and condition columns."""
+    lines = [f"{ds.root}: dataset {ds.name!r}, {'SYNTHETIC' if ds.synthetic else 'measured'}, vehicle {ds.vehicle}",
+             f"  {len(ds.runs)} runs, targets {', '.join(ds.targets)}; residual weight sigma = {ds.sigma_Nm:g} N m; "
+             f"simulation grid dt = {ds.dt_s or float(params.sim.dt_s):g} s"]
+    for r in ds.runs:
+        if r.steady:
+            lines.append(f"  {r.id:<14} steady      {len(r.points)} points  conditions: {', '.join(r.conditions) or '-'}")
+            continue
+        peak = float(abs(r.channels["front_axle_torque_Nm"]).max())
+        extra = f" R {r.settings['radius_m']:g} m" if "radius_m" in r.settings else ""
+        blocks = f", {len(r.added_mass)} added mass(es)" if r.added_mass else ""
+        lines.append(f"  {r.id:<14} {r.protocol:<5}{extra:<9} {r.duration_s:6.1f} s  {r.time_s.size:6d} samples  "
+                     f"peak |front| {peak:7.0f} N m{blocks}")
+    if ds.truth:
+        lines.append(f"  truth: {ds.truth}")
+    return "\n".join(lines)
 
 
 def grid(ds: Dataset, dt_s: float) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:

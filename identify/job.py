@@ -6,7 +6,6 @@ analyse the uncertainty at the best optimum and write everything atomically.
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
@@ -14,13 +13,20 @@ import numpy as np
 
 from tdyn.identify import dataset, optimize, parameters, report, residuals, uncertainty
 from tdyn import files
-from tdyn.params import load_vehicle
+from tdyn.identify.fit_state import FitState
+from tdyn.params import BEKKER_ONLY, load_vehicle
+from tdyn.progress import bar as progress_bar
 
 CHECKPOINT = "checkpoint.json"
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class FitConfig:
+    """What to fit and how (the library arguments behind `tdyn fit`'s flags): free fields ("name" or
+    "name=LO:HI") and priors ("name=MEAN:SD"), the number of starts, the nuisance parameters (a sensor
+    offset per run, a common gain), the Huber threshold [sigma], the simulation grid dt_s [s], the
+    starting vehicle with overrides, the model backend and the optimiser options."""
+
     free: tuple[str, ...] | None = None  # None: parameters.DEFAULT_FREE (DEFAULT_FREE_BEKKER on soft soil)
     priors: tuple[str, ...] = ()
     multistart: int = 1
@@ -35,21 +41,19 @@ class FitConfig:
 
 
 class Progress:
-    """One line per iteration on stderr: a bar over the iteration budget, the best cost and timing."""
+    """The fit's progress bar on stderr (tdyn.progress): one update per iteration over the budget, with
+    the best cost, the smallest damping lambda and how many starts have stopped."""
 
-    def __init__(self, max_iterations: int, stream=sys.stderr, width: int = 24):
-        self.max, self.stream, self.width = max_iterations, stream, width
-        self.t0 = time.perf_counter()
+    def __init__(self, max_iterations: int, stream=None):
+        self.bar = progress_bar(max_iterations, "fit", "it", stream)
 
-    def __call__(self, state: optimize.FitState, seconds: float) -> None:
-        k = state.iteration
-        filled = int(round(self.width * min(k, self.max) / self.max))
-        done = int(np.sum(state.done))
-        best = float(np.min(state.cost))
-        self.stream.write(f"  [{'#' * filled}{'.' * (self.width - filled)}] iteration {k:3d}/{self.max}  "
-                          f"cost {best:.6g}  lambda {float(np.min(state.lam)):.2g}  "
-                          f"{done}/{state.x.shape[0]} stopped  {seconds:.1f} s/it  ({time.perf_counter() - self.t0:.0f} s)\n")
-        self.stream.flush()
+    def __call__(self, state: FitState, seconds: float) -> None:
+        self.bar.set_postfix_str(f"cost {float(np.min(state.cost)):.6g}  lambda {float(np.min(state.lam)):.2g}  "
+                                 f"{int(np.sum(state.done))}/{state.x.shape[0]} stopped", refresh=False)
+        self.bar.update(state.iteration - self.bar.n)
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def prepare(folder, config: FitConfig):
@@ -59,9 +63,9 @@ def prepare(folder, config: FitConfig):
     names = config.free or (parameters.DEFAULT_FREE_BEKKER if params.ground.type == "bekker" else parameters.DEFAULT_FREE)
     free = parameters.parse_free(names, params.ground.type, config.priors)
     if params.ground.type == "hard":
-        bekker = [f.name for f in free if f.name.split(".")[1] in ("n", "k_c_N_per_m_n1", "k_phi_N_per_m_n2")]
+        bekker = [f.name for f in free if f.name.split(".")[1] in BEKKER_ONLY]
         if bekker:
-            raise parameters.FreeError(f"--free {bekker[0]}: a Bekker field, but the vehicle's ground.type is 'hard'")
+            raise parameters.FreeError(f"{bekker[0]}: a Bekker field, but the vehicle's ground.type is 'hard'", "free")
     problem = residuals.build(ds, params, free, config.offsets, config.gain, config.huber, config.dt_s, config.backend)
     X0 = problem.x0(parameters.multistart(free, params, config.multistart))
     return problem, X0
@@ -74,8 +78,12 @@ def fit(folder, out, config: FitConfig = FitConfig(), resume: bool = False, prog
     t0 = time.perf_counter()
     out = Path(out)
     problem, X0 = prepared or prepare(folder, config)
-    cb = Progress(config.options.max_iterations) if progress else None
-    state, r, J, y = optimize.run(problem, X0, config.options, out / CHECKPOINT, resume, cb)
+    bar = Progress(config.options.max_iterations) if progress else None
+    try:
+        state, r, J, y = optimize.run(problem, X0, config.options, out / CHECKPOINT, resume, bar)
+    finally:
+        if bar is not None:
+            bar.close()
     P = problem.n_phys
     theta = np.asarray(parameters.to_theta(problem.static.free, state.x[:, :P]))
     same = optimize.same_optimum(state, theta)
