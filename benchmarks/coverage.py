@@ -1,4 +1,4 @@
-"""Coverage of tdyn fit's 95% intervals on noisy synthetic campaigns (DESIGN 6, issue acceptance).
+"""Coverage of tdyn fit's 95% intervals on noisy synthetic campaigns (docs/model.md section 6, issue acceptance).
 
     python benchmarks/coverage.py [--seeds 20] [--jobs N] [--quick] [--vehicle V --truth T --noise N]
 

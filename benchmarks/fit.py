@@ -1,5 +1,5 @@
 """Calibration cost of tdyn's Levenberg-Marquardt against SciPy's and MuJoCo's least squares, and what
-one Jacobian of the fit costs in forward mode, finite differences and reverse mode (DESIGN 6).
+one Jacobian of the fit costs in forward mode, finite differences and reverse mode (docs/model.md section 6).
 
     python benchmarks/fit.py [--quick] [--dataset DIR] [--free NAME ...] [--max-iterations N]
                              [--solvers tdyn,scipy,mujoco] [--scipy-method trf|lm]

@@ -1,5 +1,5 @@
 """Memory of the longest gradients: reverse mode through a rollout, plain and in jax.checkpoint
-segments, against forward mode, as the horizon and the batch grow (DESIGN 5, 6).
+segments, against forward mode, as the horizon and the batch grow (docs/model.md section 5, 6).
 
     python benchmarks/memory.py [--quick] [--horizons-s 1,2,4,8] [--batches 1,8,64] [--segment 50]
 

@@ -1,4 +1,4 @@
-"""Multistart: how many of N starts spread over the bounds reach the same optimum (DESIGN 6).
+"""Multistart: how many of N starts spread over the bounds reach the same optimum (docs/model.md section 6).
 
     python benchmarks/multistart.py [--starts 16] [--dataset data/ewh35/campaign] [--quick]
 

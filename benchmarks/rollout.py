@@ -1,4 +1,4 @@
-"""Rollout throughput of tdyn against SciPy's BDF on the same equations (DESIGN 5).
+"""Rollout throughput of tdyn against SciPy's BDF on the same equations (docs/model.md section 5).
 
     python benchmarks/rollout.py [--quick] [--batch 1,64,1024] [--duration-s 10] [--dt-s 0.002]
                                  [--dtype float32|float64|both] [--devices 1,2] [--drive speed,hydrostatic]
@@ -68,7 +68,7 @@ RAMP_S = 2.0
 COG_X_SPREAD = (0.3, 0.7)  # of the wheelbase
 RTOL, ATOL = 1e-6, 1e-8
 RUN_BUDGET_S = 2.0
-TARGET_BATCH, TARGET_STEPS_PER_S = 1024, 1e6  # on the 2-core CPU (DESIGN 5)
+TARGET_BATCH, TARGET_STEPS_PER_S = 1024, 1e6  # on the 2-core CPU (docs/model.md section 5)
 
 
 def parse_args(argv=None) -> argparse.Namespace:

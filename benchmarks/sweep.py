@@ -1,4 +1,4 @@
-"""Design-sweep throughput (DESIGN 5, issue 7): steady and rollout sweeps through `tdyn.sweep.run`.
+"""Design-sweep throughput (docs/model.md section 5, issue 7): steady and rollout sweeps through `tdyn.sweep.run`.
 
     python benchmarks/sweep.py [--points 10000] [--rollout-points 250,1000] [--duration-s 10]
                                [--drive speed,hydrostatic] [--devices N] [--json PATH] [--quick]

@@ -1,4 +1,4 @@
-"""identify: parameter identification on top of tdyn (DESIGN 6).
+"""identify: parameter identification on top of tdyn (docs/model.md section 6).
 
     dataset       the dataset folder (dataset.toml + CSV logs): loading, validation, resampling
     parameters    free parameters: bounds, transforms, priors, multistart samples

@@ -1,4 +1,4 @@
-"""The dataset folder (DESIGN 4, 10): dataset.toml plus one CSV per run; loading, validation, resampling.
+"""The dataset folder (docs/model.md section 4, 10): dataset.toml plus one CSV per run; loading, validation, resampling.
 
 dataset.toml holds name, vehicle (a path relative to the folder), synthetic (true/false), provenance,
 optionally sigma_Nm (the torque measurement noise used to weight residuals, default 10 N m), dt_s

@@ -1,4 +1,4 @@
-"""The fit state (docs/model.md §6): an immutable pytree of everything the next iteration of an
+"""The fit state (docs/model.md section 6): an immutable pytree of everything the next iteration of an
 optimiser needs, for S starts at once, and its checkpoint as JSON with exact float round trips.
 
 Optimisers follow optax's convention (optax `_src/base.py`): a pair of pure functions,

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from tdyn.identify import dataset, optimize, parameters, report, residuals, uncertainty
+from tdyn import backend as tdyn_backend
 from tdyn import files
 from tdyn.identify.fit_state import FitState
 from tdyn.params import BEKKER_ONLY, load_vehicle
@@ -36,7 +37,7 @@ class FitConfig:
     dt_s: float | None = None
     vehicle: Path | None = None  # default: the dataset's vehicle
     overrides: tuple = ()
-    backend: str = "planar"  # or "mjx": the 3D model (time-series datasets)
+    backend: tdyn_backend.Backend = tdyn_backend.Planar()  # or tdyn.backend.MJX(): the 3D model (time series)
     options: optimize.Options = dataclasses.field(default_factory=optimize.Options)
 
 

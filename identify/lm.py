@@ -1,5 +1,5 @@
 """Levenberg-Marquardt on forward-mode Jacobians, bounded by projection, all starts in lock step
-(docs/model.md §6), as an init / step pair on the fit state (identify.fit_state).
+(docs/model.md section 6), as an init / step pair on the fit state (identify.fit_state).
 
 Marquardt's scaling, Nielsen's damping update (Madsen, Nielsen & Tingleff, "Methods for non-linear
 least squares problems", 2004, sections 3.2-3.3), bounded by projection (Kanzow, Yamashita &

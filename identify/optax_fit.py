@@ -1,4 +1,4 @@
-"""Gradient optimisers from optax (docs/model.md §6): adam, or L-BFGS with optax's zoom line search,
+"""Gradient optimisers from optax (docs/model.md section 6): adam, or L-BFGS with optax's zoom line search,
 minimising F = |r|^2 / 2 [-] from one start, as an init / step pair on the fit state
 (identify.fit_state).
 

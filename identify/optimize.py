@@ -1,4 +1,4 @@
-"""Least-squares fitting (docs/model.md §6): the optimisers (OPTIMIZERS) run by one driver loop that
+"""Least-squares fitting (docs/model.md section 6): the optimisers (OPTIMIZERS) run by one driver loop that
 checkpoints the fit state after every iteration and reports progress.
 
 "lm" is Levenberg-Marquardt on forward-mode Jacobians with every start in lock step (identify.lm),

@@ -1,9 +1,9 @@
-"""Free parameters (DESIGN 6): dotted vehicle fields with bounds, transforms and optional priors.
+"""Free parameters (docs/model.md section 6): dotted vehicle fields with bounds, transforms and optional priors.
 
 A bounded field theta in (lo, hi) is optimised as u in R with the logit transform
     theta = lo + (hi - lo) * sigmoid(u),
 a field bounded below only with the log transform theta = lo + exp(u), so every step of the
-optimiser keeps the parameters inside their bounds. Default bounds are the class ranges of DESIGN 9
+optimiser keeps the parameters inside their bounds. Default bounds are the class ranges of docs/model.md section 9
 (tdyn.params.CLASS_RANGES) and, for soft soil, the spread of Wong's soil tables (SOIL_RANGES); a
 field in neither gets its schema range. A Gaussian prior N(mean, sd^2) adds the residual
 (theta - mean) / sd to the least-squares problem (a MAP estimate; the data residuals are already in
@@ -27,7 +27,7 @@ from tdyn.params import CLASS_RANGES, SCHEMA, ParamError, get_field
 DEFAULT_FREE = ("ground.K_m", "ground.phi_deg", "ground.f_r", "tire.k_z_N_per_m", "tire.eta_r",
                 "body.cog_x_m", "body.cog_y_m")
 DEFAULT_FREE_BEKKER = ("ground.n", "ground.k_phi_N_per_m_n2", "ground.c_Pa", "ground.phi_deg", "ground.K_m")
-# Soft soils (Wong, Theory of Ground Vehicles, table 2.3 and DESIGN 9): LETE sand, sandy loam and
+# Soft soils (Wong, Theory of Ground Vehicles, table 2.3 and docs/model.md section 9): LETE sand, sandy loam and
 # clayey soil lie inside, with room either side.
 SOIL_RANGES: dict[str, tuple[float, float]] = {
     "ground.n": (0.3, 1.3),

@@ -1,4 +1,4 @@
-"""What a fit writes (DESIGN 4): fit.json, the fitted vehicle TOML, traces.npz and the plots, all
+"""What a fit writes (docs/model.md section 4): fit.json, the fitted vehicle TOML, traces.npz and the plots, all
 atomically, and the summary table that `tdyn fit` and `tdyn report` print.
 
 fit.json: {"parameters": {name: {"estimate", "stderr", "ci95": [lo, hi], "start", "bounds", "truth"?,
@@ -208,11 +208,9 @@ def summary_table(fit: dict) -> str:
 
 def _steady_plots(out: Path, targets, labels, meas, model, mask) -> None:
     """measured_vs_model.png and residuals.png of steady targets: one marker per point and channel."""
-    import matplotlib.pyplot as plt
+    from tdyn.plots import save, subplots
 
-    from tdyn.plots import save
-
-    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    fig, ax = subplots(figsize=(8, 4.5), layout="constrained")
     xs = np.arange(len(labels))
     for c, name in enumerate(targets):
         m = mask[c, :, 0]
@@ -224,7 +222,7 @@ def _steady_plots(out: Path, targets, labels, meas, model, mask) -> None:
     ax.legend()
     ax.grid(alpha=0.3)
     save(fig, out / "measured_vs_model.png")
-    fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
+    fig, ax = subplots(figsize=(8, 4), layout="constrained")
     for c, name in enumerate(targets):
         m = mask[c, :, 0]
         ax.bar(xs[m] + 0.2 * c, (model - meas)[c, m, 0], width=0.2, label=name)
@@ -238,16 +236,14 @@ def _steady_plots(out: Path, targets, labels, meas, model, mask) -> None:
 def _time_series_plots(out: Path, t, labels, meas, model, mask) -> None:
     """measured_vs_model.png and residuals.png of time-series runs: one panel per run, front-axle
     torque [N m] over time [s]."""
-    import matplotlib.pyplot as plt
-
-    from tdyn.plots import save
+    from tdyn.plots import save, subplots
 
     R = len(labels)
     cols = min(3, R)
     rows = math.ceil(R / cols)
     for kind in ("measured_vs_model", "residuals"):
-        fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.6 * rows), squeeze=False, sharex=True,
-                                 constrained_layout=True)
+        fig, axes = subplots(rows, cols, figsize=(4.2 * cols, 2.6 * rows), squeeze=False, sharex=True,
+                             layout="constrained")
         for j in range(rows * cols):
             ax = axes.flat[j]
             if j >= R:
@@ -275,11 +271,9 @@ def _time_series_plots(out: Path, t, labels, meas, model, mask) -> None:
 
 def _cost_plot(out: Path, fit: dict) -> None:
     """cost.png: the cost history F = |r|^2 / 2 [-] of the best start, log scale."""
-    import matplotlib.pyplot as plt
+    from tdyn.plots import save, subplots
 
-    from tdyn.plots import save
-
-    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    fig, ax = subplots(figsize=(6, 4), layout="constrained")
     hist = np.asarray(fit["cost_history"])
     ax.semilogy(np.arange(hist.size), np.maximum(hist, 1e-300), "o-")
     ax.set_xlabel("iteration")
@@ -291,13 +285,11 @@ def _cost_plot(out: Path, fit: dict) -> None:
 
 def _correlation_plot(out: Path, fit: dict) -> None:
     """correlation.png: the parameter correlation matrix [-], each entry written in its cell."""
-    import matplotlib.pyplot as plt
-
-    from tdyn.plots import save
+    from tdyn.plots import save, subplots
 
     names = fit["correlation"]["names"]
     M = np.array([[np.nan if v is None else v for v in row] for row in fit["correlation"]["matrix"]], float)
-    fig, ax = plt.subplots(figsize=(1.0 + 0.8 * len(names), 0.6 + 0.8 * len(names)), constrained_layout=True)
+    fig, ax = subplots(figsize=(1.0 + 0.8 * len(names), 0.6 + 0.8 * len(names)), layout="constrained")
     im = ax.imshow(M, vmin=-1, vmax=1, cmap="RdBu_r")
     ax.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=8)
     ax.set_yticks(range(len(names)), names, fontsize=8)

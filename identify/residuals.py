@@ -1,4 +1,4 @@
-"""Model against measurement for every run at once (DESIGN 6): one vmapped, jitted function.
+"""Model against measurement for every run at once (docs/model.md section 6): one vmapped, jitted function.
 
 Each run of a dataset becomes one entry of a batch: its vehicle parameters (the vehicle file, the
 run's own fields and added masses, then the free parameters), its driver inputs rebuilt from the
@@ -139,11 +139,9 @@ def _entries(ds: Dataset, params: VehicleParams):
 
 def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True, gain: bool = False,
           huber: float | None = None, dt_s: float | None = None,
-          backend: tdyn_backend.Backend | str = tdyn_backend.Planar()) -> Problem:
+          backend: tdyn_backend.Backend = tdyn_backend.Planar()) -> Problem:
     """The batched problem of a dataset for a vehicle and a free set; the time series roll out on
-    backend (a tdyn.backend object, or its name), steady runs need one that solves steady states."""
-    if isinstance(backend, str):
-        backend = tdyn_backend.by_name(backend)
+    backend (a tdyn.backend object), steady runs need one that solves steady states."""
     if ds.runs[0].steady and not backend.steady:
         raise DatasetError(f"{ds.root}: steady runs are planar steady states; the {backend.name} backend fits "
                            "time series only")

@@ -1,4 +1,4 @@
-"""Synthetic campaigns (DESIGN 10): the seed study's test programme simulated with a known truth and
+"""Synthetic campaigns (docs/model.md section 10): the seed study's test programme simulated with a known truth and
 a documented noise model, written as a dataset folder that `tdyn fit` reads.
 
 The programme (PROGRAMME): straight without block, with the 600 kg block at the rear and at the

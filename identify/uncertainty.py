@@ -1,4 +1,4 @@
-"""Uncertainty and identifiability at a least-squares optimum (DESIGN 6).
+"""Uncertainty and identifiability at a least-squares optimum (docs/model.md section 6).
 
 Covariance in the unconstrained space u (physical parameters and nuisance parameters together):
     iid residuals:   C_u = s^2 (J^T J)^+,  s^2 = 2 F / (n - k)   (n data, k parameters);
@@ -193,7 +193,7 @@ LUMPS = {
 
 
 def lumped_pairs(problem) -> list[tuple[str, str]]:
-    """The known structural lumps (DESIGN 6) that apply to this fit: both fields free (c, phi), or
+    """The known structural lumps (docs/model.md section 6) that apply to this fit: both fields free (c, phi), or
     either free on Bekker soil (k_c, k_phi)."""
     names = {f.name for f in problem.static.free}
     out = []

@@ -1,5 +1,5 @@
-"""The two models behind one interface: the planar model (docs/model.md §3.7) and the 3D model on
-MuJoCo MJX (docs/model.md §3.9).
+"""The two models behind one interface: the planar model (docs/model.md section 3.7) and the 3D model on
+MuJoCo MJX (docs/model.md section 3.9).
 
 A backend is a small frozen, hashable description of a model (it can sit in a static jit argument,
 or in a sweep's Plan) with
@@ -38,7 +38,7 @@ NAMES = ("planar", "mjx")
 
 @dataclass(frozen=True)
 class Planar:
-    """The planar model: body in the ground plane, quasi-static load transfer (docs/model.md §3)."""
+    """The planar model: body in the ground plane, quasi-static load transfer (docs/model.md section 3)."""
 
     name: ClassVar[str] = "planar"
     steady: ClassVar[bool] = True

@@ -1,4 +1,4 @@
-"""Driveline kinematics and torques (DESIGN 3.4): gearbox, inter-axle coupling, axle differentials.
+"""Driveline kinematics and torques (docs/model.md section 3.4): gearbox, inter-axle coupling, axle differentials.
 
 The driveline is written in generalised speeds q (a Lagrangian description of the constrained
 gear train): wheel speeds are omega = A q with A a constant [4, n_q] matrix fixed by the static
@@ -62,13 +62,13 @@ def motor_speed(driveline: DrivelineParams, omega_c):
 def shaft_torque(driveline: DrivelineParams, T_axle):
     """Propeller-shaft torque [N m] of an axle carrying wheel torque T_axle: T / (i_0 * eta_a^s).
 
-    The front one is the measured channel, "front-axle torque" (DESIGN 3.4).
+    The front one is the measured channel, "front-axle torque" (docs/model.md section 3.4).
     """
     return T_axle / (driveline.axle_ratio * efficiency_factor(T_axle, driveline.axle_efficiency))
 
 
 def nospin_lock(sx_locked, T_locked, width_Nm):
-    """Lock weights [4] of no-spin axle differentials (DESIGN 3.4, US Army NoSPIN manuals).
+    """Lock weights [4] of no-spin axle differentials (docs/model.md section 3.4, US Army NoSPIN manuals).
 
     Per axle, the wheel with the lower speed demand (the higher slip at carrier speed: the inner wheel
     in a turn) stays locked, in drive and coast. The other stays locked while its locked torque is

@@ -1,4 +1,4 @@
-"""One test run of a vehicle, as `tdyn simulate` runs it (docs/model.md §7): a protocol and its settings
+"""One test run of a vehicle, as `tdyn simulate` runs it (docs/model.md section 7): a protocol and its settings
 become inputs (scenario.py), which roll out on a backend (tdyn.backend) or fix a steady state
 (tdyn.steady); the run is summarised (summary.json) and written (timeseries.csv, figures).
 

@@ -1,4 +1,4 @@
-"""Tire-ground forces (DESIGN 3.2): Janosi-Hanamoto shear over the contact patch, combined slip,
+"""Tire-ground forces (docs/model.md section 3.2): Janosi-Hanamoto shear over the contact patch, combined slip,
 rolling resistance on hard ground and Bekker compaction resistance on soft soil.
 
 References: Janosi & Hanamoto (1961); Wong, Theory of Ground Vehicles, ch. 2 and 4; Bekker (1969).
@@ -41,7 +41,7 @@ def shear_G(u):
 
 
 def slip(r_e, omega, v_x, v_y, v_eps):
-    """Slip vector in wheel axes (DESIGN 3.2), driving and braking in one expression.
+    """Slip vector in wheel axes (docs/model.md section 3.2), driving and braking in one expression.
 
     v_t = sqrt((r_e*omega)^2 + v_eps^2);  sigma = ((r_e*omega - v_x)/v_t, -v_y/v_t).
     r_e [m], omega [rad/s], wheel-centre velocity v_x, v_y [m/s] in wheel axes. Returns (sx, sy).
@@ -88,7 +88,7 @@ def sinkage(ground: GroundParams, c: Contact):
 
 
 def resistance(ground: GroundParams, c: Contact):
-    """Motion resistance magnitude R [N] (DESIGN 3.2).
+    """Motion resistance magnitude R [N] (docs/model.md section 3.2).
 
     hard:   R = f_r * W.
     bekker: R = f_r * W + R_c, R_c = Y * (k_c/b + k_phi) * z0^(n+1) / (n+1) (Bekker compaction);

@@ -1,4 +1,4 @@
-"""Hydrostatic drive (DESIGN 3.5): diesel engine with an all-speed governor, speed-sensitive variable
+"""Hydrostatic drive (docs/model.md section 3.5): diesel engine with an all-speed governor, speed-sensitive variable
 pump with power limiting and pressure cut-off, closed-circuit line, relief valves, and a two-position
 motor whose displacement shifts with the line pressure through a latched spool.
 

@@ -1,4 +1,4 @@
-"""Mass properties and wheel loads (DESIGN 3.3). Wheel order everywhere: FL, FR, RL, RR.
+"""Mass properties and wheel loads (docs/model.md section 3.3). Wheel order everywhere: FL, FR, RL, RR.
 
 Frame: x backwards from the front-axle centre, y to the left, h up from the ground. Body-frame
 accelerations a_x (forwards) and a_y (to the left) are those of the CoG.
@@ -48,7 +48,7 @@ def wheel_positions(body: BodyParams, mp: MassProps):
 
 
 def wheel_loads(body: BodyParams, mp: MassProps, a_x, a_y, grade_rad):
-    """Normal loads [4] in N (DESIGN 3.3); they sum to m*g*cos(grade) exactly.
+    """Normal loads [4] in N (docs/model.md section 3.3); they sum to m*g*cos(grade) exactly.
 
     W_f = m g cos(th) (L - x_g)/L - m (a_x + g sin(th)) h/L,  W_r = m g cos(th) - W_f;
     left share 1/2 + y_g/t of each axle; lateral transfer m a_y h / t from left to right, split by the

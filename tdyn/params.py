@@ -7,7 +7,7 @@ and by identification (`ground.K_m`).
 
 Each leaf is declared with `leaf(default, lo, hi, unit, doc)`: its schema entry (Spec: default, None
 for required; valid range and whether its ends are open) rides on the dataclass field as metadata,
-and SCHEMA, CHOICES and BEKKER_ONLY are read off the dataclasses (docs/model.md §4). The ranges are
+and SCHEMA, CHOICES and BEKKER_ONLY are read off the dataclasses (docs/model.md section 4). The ranges are
 wide enough for any wheeled machine of the class and narrow enough to catch a unit off by 1000 (a
 mass in tonnes, a radius in mm, a pressure in bar). Reading and checking a vehicle file is
 tdyn.vehicle_file's; its public names are importable from here too.
@@ -106,7 +106,7 @@ ADDED_TABLE = "added_mass"  # [[body.added_mass]]: one table per added mass
 
 @pytree_dataclass
 class BodyParams:
-    """Rigid body of the machine (docs/model.md §3.3). The CoG is measured from the front-axle centre:
+    """Rigid body of the machine (docs/model.md section 3.3). The CoG is measured from the front-axle centre:
     x backwards, y left, h up from the ground.
 
     Added masses (e.g. the 600 kg weight block) are arrays of shape [n]; their positions use the same
@@ -128,7 +128,7 @@ class BodyParams:
 
 @pytree_dataclass
 class TireParams:
-    """Pneumatic tire (docs/model.md §3.1): unloaded radius, section, pressures, stiffness, rolling radius."""
+    """Pneumatic tire (docs/model.md section 3.1): unloaded radius, section, pressures, stiffness, rolling radius."""
 
     r0_m: Array = leaf(None, 0.1, 3.0, "m", "unloaded radius r0 (D = 2 r0)")
     section_width_m: Array = leaf(None, 0.05, 2.0, "m", "section width B")
@@ -144,7 +144,7 @@ class TireParams:
 
 @pytree_dataclass
 class GroundParams:
-    """Janosi-Hanamoto shear and resistance (docs/model.md §3.2): hard ground, or Bekker soft soil."""
+    """Janosi-Hanamoto shear and resistance (docs/model.md section 3.2): hard ground, or Bekker soft soil."""
 
     c_Pa: Array = leaf(0.0, 0.0, 1e5, "Pa", "cohesion c")
     phi_deg: Array = leaf(None, 0.0, 60.0, "deg", "angle of internal shearing resistance phi", hi_open=True)
@@ -159,7 +159,7 @@ class GroundParams:
 
 @pytree_dataclass
 class DrivelineParams:
-    """Gearbox, inter-axle coupling and axle differentials (docs/model.md §3.4), and the drive source."""
+    """Gearbox, inter-axle coupling and axle differentials (docs/model.md section 3.4), and the drive source."""
 
     gear_ratio: Array = leaf(26.85, 1.0, 500.0, "", "gearbox, motor to carrier speed, i_g")
     axle_ratio: Array = leaf(1.0, 0.1, 50.0, "", "axle (final drive), propeller shaft to carrier, i_0")
@@ -174,7 +174,7 @@ class DrivelineParams:
 
 @pytree_dataclass
 class HydraulicParams:
-    """Hydrostatic drive (docs/model.md §3.5, §9): diesel engine with all-speed governor, speed-sensitive
+    """Hydrostatic drive (docs/model.md section 3.5, section 9): diesel engine with all-speed governor, speed-sensitive
     variable pump, closed-circuit line, relief valves, two-position motor. Displacements in m^3/rev,
     pressures in Pa: differential pressures of the closed circuit, high side minus the boost side
     (the boost pressure itself only offsets the logged line pressure)."""
@@ -272,7 +272,7 @@ BEKKER_ONLY = tuple(f.name for f in dataclasses.fields(GroundParams) if f.metada
 # The body fields of an added mass: {key of [[body.added_mass]]: BodyParams field}.
 ADDED = {f.name.split("_", 1)[1]: f.name for f in dataclasses.fields(BodyParams) if f.metadata.get("table")}
 
-# The class ranges of docs/model.md §9: where the reference machine's parameters plausibly lie. They
+# The class ranges of docs/model.md section 9: where the reference machine's parameters plausibly lie. They
 # bound identification and the property tests; the schema above only refuses the unphysical.
 CLASS_RANGES: dict[str, tuple[float, float]] = {
     "body.mass_kg": (6500.0, 17000.0),

@@ -1,4 +1,4 @@
-"""Driver inputs over time and the test protocols (DESIGN 2, 7).
+"""Driver inputs over time and the test protocols (docs/model.md section 2, 7).
 
 `Inputs` holds one time step; a scenario is an `Inputs` whose leaves have a leading time axis [N],
 scanned by `simulate.rollout`. Protocols are plain functions of concrete numbers that build such

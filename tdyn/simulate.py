@@ -1,4 +1,4 @@
-"""Fixed-step stiff integration and lax.scan rollouts (DESIGN 3.7).
+"""Fixed-step stiff integration and lax.scan rollouts (docs/model.md section 3.7).
 
 The tire slip stiffness against the driveline and body inertia gives time constants well below
 1 ms (at standstill, with slip regularised by v_eps, they shrink further), so explicit schemes need
@@ -206,7 +206,7 @@ def batch_rollout(params: VehicleParams, state0: State, inputs: Inputs, in_axes=
 def path_deviation(x, y, distance_m=None):
     """(lateral deviation [m], path length [m]) of the reference point's path x, y [N] (traced or
     concrete): the sideways drift y(s = distance_m) - y(0) along the path length s, or at the end of
-    the path when distance_m is None; NaN when the path is shorter than distance_m (DESIGN 3.6)."""
+    the path when distance_m is None; NaN when the path is shorter than distance_m (docs/model.md section 3.6)."""
     s = jnp.concatenate([jnp.zeros(1, x.dtype), jnp.cumsum(jnp.hypot(jnp.diff(x), jnp.diff(y)))])
     if distance_m is None:
         return y[-1] - y[0], s[-1]
@@ -216,7 +216,7 @@ def path_deviation(x, y, distance_m=None):
 
 def lateral_deviation(outputs: dict, distance_m: float) -> float:
     """Sideways drift [m] of the reference point (rear-axle centre) once it has covered distance_m of
-    path, from a straight-command rollout's logged ref_x_m, ref_y_m (DESIGN 3.6). Concrete values."""
+    path, from a straight-command rollout's logged ref_x_m, ref_y_m (docs/model.md section 3.6). Concrete values."""
     dev, s = path_deviation(jnp.asarray(outputs["ref_x_m"]), jnp.asarray(outputs["ref_y_m"]), distance_m)
     if float(s) < distance_m:
         raise ValueError(f"the run covered {float(s):.1f} m, less than the {distance_m:g} m asked for")

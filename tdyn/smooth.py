@@ -1,4 +1,4 @@
-"""Gradient-safe helpers (DESIGN 3, preamble). Physics modules call these, never a raw `x / v`.
+"""Gradient-safe helpers (docs/model.md section 3, preamble). Physics modules call these, never a raw `x / v`.
 
 Each branch that would produce a NaN gradient at a singular point uses the double-`where` pattern:
 the unsafe operation only ever sees a safe argument, so its (discarded) gradient stays finite

@@ -1,4 +1,4 @@
-"""Steady operating points by safeguarded Newton with implicit-function gradients (DESIGN 3.8).
+"""Steady operating points by safeguarded Newton with implicit-function gradients (docs/model.md section 3.8).
 
 A steady state is a root of the rates of the integrated states, f(z) = 0 (the pose keeps moving).
 With zero steer this is the straight run (a very large circle when the CoG is off the centreline);

@@ -1,4 +1,4 @@
-"""Steering kinematics (DESIGN 3.6): Ackermann angles for front-wheel steer (FWS) and symmetric
+"""Steering kinematics (docs/model.md section 3.6): Ackermann angles for front-wheel steer (FWS) and symmetric
 four-wheel steer (4WS), and the two radius conventions.
 
 FWS: the path radius R0 is that of the rear-axle centre; the front wheels steer so that their axes

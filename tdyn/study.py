@@ -1,4 +1,4 @@
-"""The seed study reproduced (DESIGN 1 and 10): `tdyn study paper2019`.
+"""The seed study reproduced (docs/model.md section 1 and 10): `tdyn study paper2019`.
 
 Every operating point of the study is a steady state (straight runs, steady circles, the weight
 block), solved in one vmapped batch per driveline variant; the lateral drift per 100 m comes from one
@@ -22,6 +22,7 @@ import numpy as np
 from tdyn import files, scenario, steady, steering, sweep
 from tdyn.params import VehicleParams, set_field, stack, with_added_masses
 
+STUDIES = ("paper2019",)  # the published studies `tdyn study` reproduces
 LOR = (3, 4, 5, 6, 7)  # a of a:b = x_g : (L - x_g), in tenths
 LAR = (3, 4, 5, 6, 7)  # a of a:b = (t/2 - y_g) : (t/2 + y_g), in tenths
 RADII_M = (8.8, 6.6, 4.7)

@@ -1,4 +1,4 @@
-"""Tire geometry under load (DESIGN 3.1): deflection, loaded and rolling radius, contact patch.
+"""Tire geometry under load (docs/model.md section 3.1): deflection, loaded and rolling radius, contact patch.
 
 Scalar kernels for one tire; vmap them over wheels and scenarios at the call site.
 """
@@ -44,7 +44,7 @@ def deflection(tire: TireParams, W):
 
 
 def contact(tire: TireParams, W) -> Contact:
-    """The loaded tire for a wheel load W [N] (DESIGN 3.1; patch shape is our reconstruction).
+    """The loaded tire for a wheel load W [N] (docs/model.md section 3.1; patch shape is our reconstruction).
 
     r_l = r0 - delta;  r_e = r0 - eta_r*delta;  X = c_X * 2*sqrt(delta*(D - delta)), D = 2 r0;
     S = W / (p_i + p_c);  Y = smin(S / X, B);  p = W / (X*Y).
@@ -61,7 +61,7 @@ def contact(tire: TireParams, W) -> Contact:
 
 
 def vertical_force(tire: TireParams, delta, delta_rate):
-    """Wheel load of the tire as a vertical spring-damper (the 3D backend, DESIGN 3.9) [N].
+    """Wheel load of the tire as a vertical spring-damper (the 3D backend, docs/model.md section 3.9) [N].
 
     W = sp(k_z * delta + c_z * d(delta)/dt) with delta the deflection [m] (unloaded radius minus the
     wheel centre's distance to the ground) and c_z the tire damping [N s/m]; the softplus of width

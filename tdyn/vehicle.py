@@ -1,4 +1,4 @@
-"""The planar vehicle (DESIGN 3.6): body, wheel kinematics, tire forces, driveline and drive source.
+"""The planar vehicle (docs/model.md section 3.6): body, wheel kinematics, tire forces, driveline and drive source.
 
 `derivative(params, state, inputs) -> (rates, outputs)` assembles the modules: wheel loads from
 loads.py, the loaded tire from tire.py, shear and resistance from ground.py, lock weights and the
@@ -108,8 +108,8 @@ class StaticContact(NamedTuple):
 def static_contact(params: VehicleParams, grade_rad=0.0) -> StaticContact:
     """Mass properties, static wheel loads and the loaded tires at an uphill grade [rad].
 
-    The loads of docs/model.md §3.3 with a_x = a_y = 0 (they sum to m g cos(grade)), and the loaded
-    tire of §3.1 under each: deflection, radii and contact patch. The one place where the static
+    The loads of docs/model.md section 3.3 with a_x = a_y = 0 (they sum to m g cos(grade)), and the loaded
+    tire of section 3.1 under each: deflection, radii and contact patch. The one place where the static
     loads meet the tires (the steady guess, the initial wheel speed, the 3D model's ride height and
     the report's static patch all use it).
     """
@@ -169,7 +169,7 @@ def wheels(params: VehicleParams, W, vxw, vyw, q, drive_states, inputs: Inputs) 
     generalised driveline speeds [rad/s] (driveline.py); drive_states [n_d] (the drive source's).
     Loaded tire (tire.py), slip and Janosi-Hanamoto shear (ground.py), no-spin lock weights and the
     gear train (driveline.py), the drive torque at the carrier (drive source), then
-    M dq/dt = e_c T_in - A^T T_w with T_w = F_x r_l (Wong's thrust model, DESIGN 3.2).
+    M dq/dt = e_c T_in - A^T T_w with T_w = F_x r_l (Wong's thrust model, docs/model.md section 3.2).
     """
     d = params.driveline
     c = tr.contact(params.tire, W)
@@ -217,7 +217,7 @@ def wheels(params: VehicleParams, W, vxw, vyw, q, drive_states, inputs: Inputs) 
 
 
 def derivative(params: VehicleParams, state: State, inputs: Inputs):
-    """Rates of the state and the logged outputs at one instant (DESIGN 3.1-3.6).
+    """Rates of the state and the logged outputs at one instant (docs/model.md section 3.1-3.6).
 
     Returns (pose_rate [3], Dyn of rates, outputs dict). Per-wheel outputs have shape [4].
     """

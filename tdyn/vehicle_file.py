@@ -1,6 +1,6 @@
 """The vehicle file: reading TOML, `--set` overrides, validation against the schema, and writing back.
 
-The schema is tdyn.params.SCHEMA (docs/model.md §4), read off the field declarations of the params
+The schema is tdyn.params.SCHEMA (docs/model.md section 4), read off the field declarations of the params
 pytrees. Loading refuses unknown fields, missing required fields, values that are not finite numbers
 and values outside the valid range, with one line that names the file, the field, the value and the
 range; `_cross_checks` adds the relations between fields that single-field ranges cannot express.
@@ -103,7 +103,7 @@ ORDERED_HYDRAULICS = (
 
 
 def _hydraulic_checks(where: str, h: dict) -> None:
-    """The relations docs/model.md §3.5 needs: a motor shift without chatter, and the orderings above."""
+    """The relations docs/model.md section 3.5 needs: a motor shift without chatter, and the orderings above."""
     up, dn, eps = h["motor_shift_up_Pa"], h["motor_shift_down_Pa"], h["motor_eps_min"]
     if not dn < eps * up:
         raise ParamError(
@@ -116,7 +116,7 @@ def _hydraulic_checks(where: str, h: dict) -> None:
 
 
 def derived_k_z(tire: dict) -> float:
-    """k_z = pi * (p_i + p_c) * sqrt(D * B) [N/m]: Hadekel-type relation (docs/model.md §3.1), D = 2 r0."""
+    """k_z = pi * (p_i + p_c) * sqrt(D * B) [N/m]: Hadekel-type relation (docs/model.md section 3.1), D = 2 r0."""
     return math.pi * (tire["p_i_Pa"] + tire["p_c_Pa"]) * math.sqrt(2.0 * tire["r0_m"] * tire["section_width_m"])
 
 
@@ -216,7 +216,7 @@ def read_toml(path: str | Path) -> dict:
 
 
 def load_vehicle(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> VehicleParams:
-    """Read, override and validate a vehicle TOML file (docs/model.md §4)."""
+    """Read, override and validate a vehicle TOML file (docs/model.md section 4)."""
     raw = apply_overrides(read_toml(path), list(overrides))
     return from_dict(raw, str(path))
 

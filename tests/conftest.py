@@ -1,4 +1,4 @@
-"""Shared test setup: float64 (set here, by the test entry point, as DESIGN 2 asks) and vehicle files."""
+"""Shared test setup: float64 (set here, by the test entry point, as docs/model.md section 2 asks) and vehicle files."""
 
 from __future__ import annotations
 
@@ -84,7 +84,7 @@ def tmp_vehicle(tmp_path):
 
 
 def on_lete_sand(params):
-    """params on LETE sand (Wong's table; DESIGN 9): Bekker ground with its moduli and shear fields."""
+    """params on LETE sand (Wong's table; docs/model.md section 9): Bekker ground with its moduli and shear fields."""
     import jax.numpy as jnp
 
     sand = dict(type="bekker", c_Pa=1.3e3, phi_deg=31.1, K_m=0.012, n=0.79, k_c_N_per_m_n1=102e3, k_phi_N_per_m_n2=5301e3)

@@ -1,4 +1,4 @@
-"""The `tdyn` command (DESIGN 7, 8; tdyn/cli.py): refusals, steady state, a short rollout, overrides.
+"""The `tdyn` command (docs/model.md section 7, 8; tdyn/cli.py): refusals, steady state, a short rollout, overrides.
 
 The CLI runs in-process through tdyn.cli.main (one compile per shape, shared by the module-scoped
 fixtures), and once as `python -m tdyn` to check the entry point.
@@ -136,12 +136,12 @@ def test_steady_torque_balances_rolling_resistance(steady_default, vehicle_raw):
 
 
 def test_set_cog_x_changes_the_split(steady_default, steady_front_cog):
-    """LoR 3:7 (CoG near the front axle): the axle far from the CoG, the rear, drives more (DESIGN 1)."""
+    """LoR 3:7 (CoG near the front axle): the axle far from the CoG, the rear, drives more (docs/model.md section 1)."""
     d, f = steady_default["summary"], steady_front_cog["summary"]
     assert f["front_axle_torque_Nm"] != pytest.approx(d["front_axle_torque_Nm"], rel=0.05)
     assert f["rear_axle_torque_Nm"] > f["front_axle_torque_Nm"]
     assert d["front_axle_torque_Nm"] > d["rear_axle_torque_Nm"]  # x_g/L = 0.54: the front is far
-    # The total stays nearly constant (DESIGN 1).
+    # The total stays nearly constant (docs/model.md section 1).
     total = lambda s: s["front_axle_torque_Nm"] + s["rear_axle_torque_Nm"]
     assert total(f) == pytest.approx(total(d), rel=0.10)  # the model: +5.3 %; the paper: within 1 %
 
@@ -211,7 +211,7 @@ def test_fit_and_sweep_expose_the_cpu_cores_as_devices(tmp_path):
     import os
 
     code = ("import jax\nfrom tdyn import cli\n"
-            "cli.cmd_fit = cli.cmd_sweep = lambda args: print(jax.device_count()) or 0\n"
+            "cli.identification.cmd_fit = cli.simulation.cmd_sweep = lambda args: print(jax.device_count()) or 0\n"
             "cli.main(['fit', 'x', '--out', 'y'])\ncli.main(['sweep', 'v.toml', '--grid', 'a=1', '--out', 'y'])\n")
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env,
@@ -228,4 +228,5 @@ def test_library_errors_print_the_flag_of_their_argument(tmp_path):
     line = assert_refused(*run_cli(["fit", str(ROOT / "data/paper2019"), "--free", "ground.K_m",
                                     "--prior", "ground.f_r=0.02:0.005", "--out", str(out)]), out)
     assert line == "tdyn: error: --prior ground.f_r: not a free parameter (free: ground.K_m)"
-    assert set(cli.FLAGS) >= {"grid", "outputs", "overrides", "free", "priors", "resume", "multistart"}
+    assert [cli.flag(a) for a in ("grid", "overrides", "priors", "distance_m", "terrain")] == [
+        "--grid", "--set", "--prior", "--distance-m", "--road-amplitude-m"]

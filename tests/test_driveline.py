@@ -1,4 +1,4 @@
-"""Driveline kinematics, efficiencies and the no-spin lock (DESIGN 3.4)."""
+"""Driveline kinematics, efficiencies and the no-spin lock (docs/model.md section 3.4)."""
 
 import dataclasses
 

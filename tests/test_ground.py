@@ -1,4 +1,4 @@
-"""Janosi-Hanamoto shear over the patch, combined slip, resistance (DESIGN 3.2)."""
+"""Janosi-Hanamoto shear over the patch, combined slip, resistance (docs/model.md section 3.2)."""
 
 import dataclasses
 import math

@@ -1,4 +1,4 @@
-"""Hydrostatic drive (DESIGN 3.5): static relations, power balance, the motor shift, the relief valve,
+"""Hydrostatic drive (docs/model.md section 3.5): static relations, power balance, the motor shift, the relief valve,
 the start-up spike, time-step convergence and gradients."""
 
 import dataclasses

@@ -1,4 +1,4 @@
-"""Mass properties and wheel loads (DESIGN 3.3)."""
+"""Mass properties and wheel loads (docs/model.md section 3.3)."""
 
 import dataclasses
 

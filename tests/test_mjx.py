@@ -1,4 +1,4 @@
-"""The 3D backend (tdyn.mjx, DESIGN 3.9) against the planar model and physics, and its derivatives.
+"""The 3D backend (tdyn.mjx, docs/model.md section 3.9) against the planar model and physics, and its derivatives.
 
 One compiled function serves every test: a vmapped forward-mode (jvp) 5 s rollout of a batch of
 scenarios, each entry with its own parameter vector x = (cog_x, K, k_z), inputs, terrain and
@@ -126,7 +126,7 @@ def rear_transfer(run):
 
 
 def test_grade_moves_load_to_the_rear_axle_by_m_g_sin_h_over_L(batch):
-    """Rigid tires: m g sin(grade) h / L (DESIGN 3.3). Compliant tires let the chassis pitch nose-up
+    """Rigid tires: m g sin(grade) h / L (docs/model.md section 3.3). Compliant tires let the chassis pitch nose-up
     by dW/(k_z L) per unit transfer, and the CoG, h - r_l above the wheel centres, leans back with
     it: the transfer grows by 1 / (1 - m g (h - r_l) / (k_z L^2)), about 2 % for the reference tire."""
     mp = loads.mass_properties(REF.body)

@@ -1,4 +1,4 @@
-"""The seed study's qualitative findings (data/paper2019/findings.toml, DESIGN 1) as tests, on the
+"""The seed study's qualitative findings (data/paper2019/findings.toml, docs/model.md section 1) as tests, on the
 reference vehicle's parameters, through the study's own evaluation (tdyn/study.py)."""
 
 import tomllib
@@ -13,7 +13,7 @@ from tdyn import scenario, steering, study
 
 REF = reference_vehicle()
 DATA = ROOT / "data" / "paper2019"
-# A parameter set inside DESIGN 9's class ranges that reproduces the published LoR endpoints
+# A parameter set inside docs/model.md section 9's class ranges that reproduces the published LoR endpoints
 # (388 / 1684 N m at 3:7) within 2 %: found by a grid over eta_r and K (tire-ground slip stiffness
 # against rolling-radius sensitivity), every other field the reference vehicle's.
 PAPER_CONSISTENT = {"tire.eta_r": 0.23, "ground.K_m": 0.0235, "body.cog_y_m": 0.0}
@@ -62,7 +62,7 @@ def test_finding_lar_drift(machine):
     axle loads (next test). With the reference parameters (eta_r 1/3, K 0.015) the wind-up part is
     ~740 N m and the rear wheels barely drive (slip 0.001): from y_g ~ 0.05 m the heavy rear wheel's
     locked torque is negative, the no-spin releases it (at 3:7 the heavy front one as well) and the
-    split falls back to the light wheels' (3:7: front -38 %, rear +174 %). Within DESIGN 9's ranges no
+    split falls back to the light wheels' (3:7: front -38 %, rear +174 %). Within docs/model.md section 9's ranges no
     parameter set that keeps the LoR finding gives less than 6 % at 3:7 (1.5 % at 4:6 at best)."""
     p = REF
     for name, value in PAPER_CONSISTENT.items():

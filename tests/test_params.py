@@ -1,4 +1,4 @@
-"""Parameter pytrees, the vehicle TOML schema and its refusals (DESIGN 4, 8; tdyn/params.py, tdyn/vehicle_file.py)."""
+"""Parameter pytrees, the vehicle TOML schema and its refusals (docs/model.md section 4, 8; tdyn/params.py, tdyn/vehicle_file.py)."""
 
 from __future__ import annotations
 
@@ -113,7 +113,7 @@ def test_defaults_applied_for_optional_fields(tmp_path):
                                                            "section_width_m": 0.405}), rel=1e-12)
             else:
                 assert got == spec.default, f"{section}.{key}"
-    # A few defaults spelled out (DESIGN 4, 9).
+    # A few defaults spelled out (docs/model.md section 4, 9).
     assert float(p.body.cog_y_m) == 0.0
     assert float(p.tire.p_c_Pa) == 0.5e5
     assert float(p.ground.f_r) == 0.02

@@ -1,5 +1,5 @@
-"""Property test (DESIGN 8): no NaN or inf in outputs or gradients anywhere in the class ranges of
-DESIGN section 9, for steady states and rollouts from rest, on every differential variant."""
+"""Property test (docs/model.md section 8): no NaN or inf in outputs or gradients anywhere in the class ranges of
+docs/model.md section 9, for steady states and rollouts from rest, on every differential variant."""
 
 import dataclasses
 

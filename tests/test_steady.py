@@ -1,4 +1,4 @@
-"""Steady straight operating points (DESIGN 3.8) and the seed study's qualitative LoR finding (DESIGN 1)."""
+"""Steady straight operating points (docs/model.md section 3.8) and the seed study's qualitative LoR finding (docs/model.md section 1)."""
 
 import dataclasses
 
@@ -70,7 +70,7 @@ def lor_sweep(params, ratios):
 
 
 def test_lor_sweep_front_torque_rises_and_total_stays_constant():
-    """DESIGN 1: LoR 3:7 .. 7:3, front-axle torque rises, total within 5% of its mean."""
+    """docs/model.md section 1: LoR 3:7 .. 7:3, front-axle torque rises, total within 5% of its mean."""
     front, rear = lor_sweep(REF, np.linspace(0.3, 0.7, 9))
     assert np.all(np.diff(front) > 0) and np.all(np.diff(rear) < 0)
     total = front + rear
@@ -141,7 +141,7 @@ def test_lateral_offset_moves_the_split_through_the_stiffness_weighted_rolling_r
     """Why a lateral CoG offset moves the axle torques of locked axles. Linearised per wheel,
     T_k ~ C_k s_k with the Janosi-Hanamoto slip stiffness C_k = F_max X/(2K) ~ W_k^1.5 (F_max ~ W,
     X ~ sqrt(delta) ~ W^0.5) and the slip at carrier speed s_k ~ u - eta_r W_k/(k_z r0) (r_e = r0 -
-    eta_r W/k_z, DESIGN 3.1-3.2). An axle of load W_i split (1/2 +- e) gives W_i^1.5 [g(e) u - b h(e) W_i]
+    eta_r W/k_z, docs/model.md section 3.1-3.2). An axle of load W_i split (1/2 +- e) gives W_i^1.5 [g(e) u - b h(e) W_i]
     with g = sum (1/2 +- e)^1.5, h = sum (1/2 +- e)^2.5: the heavier wheel is both stiffer and smaller,
     so the axle rolls on a stiffness-weighted radius that falls with e, more for the heavier axle.
     With the total fixed by the resistances, F_f = s_f F + h(e) * const * W_f^1.5 W_r^1.5 (W_r - W_f) / sum:
@@ -179,7 +179,7 @@ def test_lateral_offset_leaves_the_split_where_there_is_no_wind_up_part(case):
 def test_lateral_offset_nospin_releases_only_the_heavy_wheel_that_locking_would_brake():
     """On a straight with the CoG 0.19 m left (LaR 4:6) the left wheels carry 60 % of each axle and
     roll on the smaller radius, so they have the lower slip at carrier speed: the higher speed demand,
-    the wheels a no-spin may release (DESIGN 3.4; with mismatched rolling radii a NoSPIN keeps the
+    the wheels a no-spin may release (docs/model.md section 3.4; with mismatched rolling radii a NoSPIN keeps the
     smaller wheel overrunning). It releases one only where locking would brake it: the reference rear-left
     wheel (locked axles: T_RL < 0). The front-left wheel, as heavy but still driving when locked, stays
     locked, and so do the lightly loaded right wheels."""
@@ -198,7 +198,7 @@ def test_lateral_offset_nospin_releases_only_the_heavy_wheel_that_locking_would_
     assert np.all(np.asarray(o["wheel_torque_Nm"]) > 100.0) and np.all(np.asarray(o["wheel_lock"]) > 0.99)
 
 
-# A point from the class ranges (DESIGN 9) where damped Newton from the kinematic guess stalls: the CoG
+# A point from the class ranges (docs/model.md section 9) where damped Newton from the kinematic guess stalls: the CoG
 # near the front axle winds the front up against the rear, and the front-right no-spin releases on the way.
 HARD = {"body.mass_kg": 15039.33751160286, "body.wheelbase_m": 2.9113251906884168, "body.track_m": 2.056769480783746,
         "body.cog_x_m": 0.7091842865778906, "body.cog_y_m": -0.012007245715300707, "body.cog_h_m": 1.2070916745367457,

@@ -1,4 +1,4 @@
-"""Steering kinematics (DESIGN 3.6): Ackermann angles and the radius conventions."""
+"""Steering kinematics (docs/model.md section 3.6): Ackermann angles and the radius conventions."""
 
 import math
 

@@ -149,7 +149,7 @@ def test_turn_table_physics_and_files(turns_in_process):
     assert np.all(numbers(t, "steady_residual") < 1e-9)
     front, rear = numbers(t, "front_axle_torque_Nm"), numbers(t, "rear_axle_torque_Nm")
     np.testing.assert_allclose(numbers(t, "front_share"), front / (front + rear))
-    assert np.all(front[t["steer.mode"] == "fws"] < 0)  # DESIGN 1: in FWS circles the front axle is dragged
+    assert np.all(front[t["steer.mode"] == "fws"] < 0)  # docs/model.md section 1: in FWS circles the front axle is dragged
     assert np.all(front[t["steer.mode"] == "4ws"] > 0) and np.all(rear[t["steer.mode"] == "4ws"] > 0)
     for f in ("front_axle_torque_Nm", "rear_axle_torque_Nm", "front_share", "windup_power_W"):
         assert (out / f"{f}.png").stat().st_size > 10_000
@@ -204,7 +204,7 @@ def test_one_and_two_devices_give_the_same_table_and_chunks_agree(device_runs, d
 
 
 def test_straight_rollout_sweep_drifts_with_lateral_cog(drift_in_process):
-    """DESIGN 1: zero drift at LaR 5:5, growing with the offset and changing side with it; the end of the
+    """docs/model.md section 1: zero drift at LaR 5:5, growing with the offset and changing side with it; the end of the
     sweep's rollout is the end of a plain rollout of the same point."""
     t = read_table(drift_in_process / "table.csv")
     rows = np.flatnonzero(numbers(t, "body.cog_x_m") == 1.5)

@@ -1,4 +1,4 @@
-"""Tire geometry under load (DESIGN 3.1)."""
+"""Tire geometry under load (docs/model.md section 3.1)."""
 
 import math
 

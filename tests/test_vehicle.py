@@ -1,4 +1,4 @@
-"""The planar vehicle's derivative: balances, symmetry, and finiteness at the singular points (DESIGN 3.6, 8)."""
+"""The planar vehicle's derivative: balances, symmetry, and finiteness at the singular points (docs/model.md section 3.6, 8)."""
 
 import dataclasses
 

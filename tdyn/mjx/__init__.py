@@ -1,4 +1,4 @@
-"""The 3D backend on MuJoCo MJX (DESIGN 3.9): the vehicle as a rigid multibody on rigid axles and
+"""The 3D backend on MuJoCo MJX (docs/model.md section 3.9): the vehicle as a rigid multibody on rigid axles and
 tires, rolling on tdyn's terrain, with the tire, ground, driveline and hydrostatic-drive functions
 of the planar model.
 

@@ -1,4 +1,4 @@
-"""Rollouts of the 3D model (DESIGN 3.9): MJX rigid-body dynamics, tdyn tires, driveline and drive.
+"""Rollouts of the 3D model (docs/model.md section 3.9): MJX rigid-body dynamics, tdyn tires, driveline and drive.
 
 One step of the scan is one logged sample of length params.sim.dt_s, split into `substeps` MJX
 steps of h = dt / substeps. Each sub-step, from the current state:

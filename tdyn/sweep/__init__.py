@@ -1,4 +1,4 @@
-"""Design-space sweeps (docs/model.md §1, §7): the Cartesian product of grids over vehicle and scenario
+"""Design-space sweeps (docs/model.md section 1, section 7): the Cartesian product of grids over vehicle and scenario
 fields, evaluated in fixed-size chunks by vmap, sharded over the devices, with optional sensitivities.
 
 - grid.py: the axes (vehicle fields, static choices such as `driveline.axle_diff=nospin,locked`, one

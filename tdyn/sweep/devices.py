@@ -1,4 +1,4 @@
-"""Evaluating a sweep's chunks over the devices (docs/model.md §7).
+"""Evaluating a sweep's chunks over the devices (docs/model.md section 7).
 
 Points are evaluated in chunks of a fixed size (`chunk` points per device, a multiple of LANES; the last
 chunk padded with copies of the last point and the padding dropped), so there is one compile per chunk

@@ -1,5 +1,5 @@
 """Running a design sweep: `prepare` checks the grid against the vehicle and builds the point function's
-Plan, `evaluate` runs its chunks over the devices into a Result (docs/model.md §7); `run` does both."""
+Plan, `evaluate` runs its chunks over the devices into a Result (docs/model.md section 7); `run` does both."""
 
 from __future__ import annotations
 

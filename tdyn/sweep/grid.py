@@ -1,5 +1,5 @@
 """The grid of a design sweep: axes over vehicle and scenario fields, their Cartesian product, and the
-checks that the grid fits the vehicle and the kind of sweep (docs/model.md §7).
+checks that the grid fits the vehicle and the kind of sweep (docs/model.md section 7).
 
 A grid axis names a dotted field and its values: any scalar field of the vehicle TOML (`body.cog_x_m`,
 `tire.k_z_N_per_m`, `ground.K_m`, ...), a static choice (`driveline.axle_diff=nospin,locked`), or a

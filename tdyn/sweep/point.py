@@ -1,13 +1,13 @@
 """The point function of a design sweep: one design point's vector x [F] of numeric grid values (and a
-0/1 flag for 4WS) -> its chosen outputs [K], with d(output)/d(x) [K, F] by forward mode (docs/model.md §7).
+0/1 flag for 4WS) -> its chosen outputs [K], with d(output)/d(x) [K, F] by forward mode (docs/model.md section 7).
 
-- steady: `steady_state` of constant inputs (docs/model.md §3.8), straight or a steady circle;
+- steady: `steady_state` of constant inputs (docs/model.md section 3.8), straight or a steady circle;
 - rollout: the protocol's unit-amplitude inputs (`template`: straight, or the steering cycle for FWS /
   4WS turns) scaled by the point's command amplitudes (every protocol is linear in them: speed,
   torque, pedal, grade, steer angles), rolled out from rest by the backend's stepper in `lax.scan`,
   keeping only the last step's outputs and the reference point's path, so memory per point does not
   grow with the outputs logged. Straight runs report the lateral deviation of the rear-axle centre
-  (docs/model.md §3.6) at `distance_m` of path (or at the end of the run) and the path covered;
+  (docs/model.md section 3.6) at `distance_m` of path (or at the end of the run) and the path covered;
   steering runs report the end of the steady circle of the steering cycle.
 With `grad`, `jax.jacfwd` of the point function: forward mode through the rollout, implicit-function
 derivatives through the steady state (custom_root).

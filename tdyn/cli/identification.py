@@ -1,0 +1,87 @@
+"""`tdyn fit`, `tdyn check`, `tdyn synth` and `tdyn report`: arguments -> tdyn.identify -> printed results."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+
+from tdyn.cli.arguments import CliError, model, overrides
+
+
+def _fit_config(args):
+    from tdyn.identify import job, optimize
+
+    options = optimize.Options(optimizer=args.optimizer, max_iterations=args.max_iterations)
+    return job.FitConfig(free=tuple(args.free) if args.free else None, priors=tuple(args.prior),
+                         multistart=args.multistart, offsets=not args.no_offsets, gain=args.gain,
+                         huber=args.huber, dt_s=args.dt_s, vehicle=Path(args.vehicle) if args.vehicle else None,
+                         overrides=tuple(overrides(args.set)), options=options, backend=model(args))
+
+
+def cmd_fit(args) -> int:
+    from tdyn.identify import job, report
+
+    out = Path(args.out)
+    config = _fit_config(args)
+    problem, X0 = job.prepare(args.dataset, config)
+    n = len(problem.labels)
+    kind = "steady points" if problem.static.steady else f"runs on a {problem.t.size}-step grid (dt = {problem.dt_s:g} s)"
+    print(f"fitting {', '.join(f.name for f in problem.static.free)}\n  to {n} {kind}, {problem.n_data()} data; "
+          f"{X0.shape[0]} start(s), {config.options.optimizer}; the first iteration includes the compile",
+          file=sys.stderr, flush=True)
+    result = job.fit(args.dataset, out, config, resume=args.resume, prepared=(problem, X0))
+    print(report.summary_table(result))
+    print(f"done in {result['wall_s']:.1f} s; wrote {out}/ (fit.json, fitted_vehicle.toml, plots)")
+    return 0
+
+
+def cmd_check(args) -> int:
+    from tdyn.identify import dataset
+    from tdyn.params import load_vehicle
+
+    ds = dataset.load(args.dataset)
+    params = load_vehicle(ds.vehicle)
+    dataset.check_vehicle(ds, params)
+    print(dataset.describe(ds, params))
+    print("ok")
+    return 0
+
+
+def _synth_command(args) -> str:
+    """This synth command, rebuilt from its parsed arguments for the provenance (--rate-hz and --set
+    only when given)."""
+    from tdyn.identify import synth
+
+    words = ["tdyn", "synth", args.vehicle, "--truth", args.truth]
+    words += ["--noise", args.noise] if args.noise is not None else []
+    words += ["--seed", str(args.seed)]
+    words += ["--rate-hz", f"{args.rate_hz:g}"] if args.rate_hz != synth.RATE_HZ else []
+    for item in args.set:
+        words += ["--set", item]
+    return shlex.join([*words, "--record-command", "--out", args.out])
+
+
+def cmd_synth(args) -> int:
+    from tdyn.identify import synth
+
+    out = synth.synthesize(Path(args.vehicle), Path(args.truth), synth.read_noise(args.noise), args.seed, Path(args.out),
+                           rate_hz=args.rate_hz, overrides=overrides(args.set),
+                           command=_synth_command(args) if args.record_command else "",
+                           noise_file=Path(args.noise) if args.noise not in (None, "none") else None)
+    print(f"wrote {out}/ ({len(synth.PROGRAMME)} runs, SYNTHETIC); check it with: tdyn check {out}")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from tdyn.identify import report
+
+    d = Path(args.dir)
+    if not (d / "fit.json").is_file():
+        raise CliError(f"{d}: no fit.json (run tdyn fit ... --out {d} first)")
+    fit, traces = report.load(d)
+    print(report.summary_table(fit))
+    if traces is not None:
+        report.plots(d, fit, traces)
+        print(f"redrew the plots in {d}/")
+    return 0

@@ -1,0 +1,257 @@
+"""The argparse declarations of `tdyn` and its subcommands, with their examples (docs/model.md section 7)."""
+
+from __future__ import annotations
+
+import argparse
+
+from tdyn.cli import identification, simulation
+from tdyn.cli.arguments import count, finite, positive
+
+EPILOG_SIMULATE = """\
+examples:
+  tdyn simulate data/ewh35/vehicle.toml --out out/straight
+      20 s straight run at 3 rad/s carrier speed (about 1.6 m/s), from rest
+  tdyn simulate data/ewh35/vehicle.toml --steady --set body.cog_x_m=0.84 --out out/lor37
+      steady state with the CoG at x_g/L = 0.3 (LoR 3:7)
+  tdyn simulate data/ewh35/vehicle.toml --drive torque --motor-torque-Nm 90 --duration-s 10 --out out/t
+  tdyn simulate data/ewh35/vehicle.toml --drive hydrostatic --protocol working-cycle --stop-s 20 \
+      --duration-s 30 --out out/cycle      the seed study's working cycle (add --direct-start for no idle)
+  tdyn simulate data/ewh35/vehicle.toml --drive hydrostatic --protocol heavy-load --duration-s 40 --out out/heavy
+      grade steps that shift the motor to 80 mL/r and, with the pedal floored, open the relief valve
+  tdyn simulate data/ewh35/vehicle.toml --backend mjx --road-amplitude-m 0.02 --duration-s 10 --out out/road
+      the 3D model (MuJoCo MJX: roll, pitch, tire vertical dynamics) on a 2 cm uneven test road
+
+outputs in DIR: timeseries.csv (one column per channel, units in the names), summary.json
+(front_axle_torque_Nm, rear_axle_torque_Nm, vehicle_speed_mps, per-wheel slips, loads, torques) and
+timeseries.png (and hydraulics.png for the hydrostatic drive: engine speed, displacements, pressure,
+relief flow, motor torque and speed); with --steady: summary.json and steady.png.
+"""
+
+
+EPILOG_SWEEP = """\
+examples:
+  tdyn sweep data/ewh35/vehicle.toml --steady --grid body.cog_x_m=1.0:2.0:21 --out out/lor
+      steady straight runs over 21 CoG positions (hydrostatic drive, pedal 0.4)
+  tdyn sweep data/ewh35/vehicle.toml --steady --drive speed --grid body.cog_x_m=0.84:1.96:15 \
+      --grid steer.mode=fws,4ws --grid steer.radius_m=4.7,6.6,8.8 --grad --out out/turns
+      steady circles, CoG x steering mode x radius, with d(output)/d(field) columns
+  tdyn sweep data/ewh35/vehicle.toml --drive speed --grid body.cog_y_m=-0.38:0.38:9 --distance-m 100 \
+      --duration-s 75 --out out/drift     straight rollouts from rest: lateral drift over 100 m
+  tdyn sweep data/ewh35/vehicle.toml --drive speed --protocol fws --grid steer.radius_m=4.7,6.6,8.8 \
+      --grid driveline.axle_diff=nospin,locked --out out/fws     steering-cycle rollouts, two drivelines
+  tdyn sweep data/ewh35/vehicle.toml --backend mjx --drive speed --grid scenario.grade_pct=0,5,10 \
+      --duration-s 5 --out out/grade3d     3D rollouts (roll, pitch, tire springs) up three grades
+
+grid fields: any scalar vehicle field by its dotted name (body.cog_x_m, tire.k_z_N_per_m, ground.K_m,
+...; choices such as driveline.axle_diff=nospin,locked,open compile once each), and the scenario
+fields steer.mode (fws,4ws), steer.radius_m (reference radius: rear-axle centre for FWS, mid-wheelbase
+for 4WS), scenario.carrier_speed_rad_s (default 3), scenario.pedal (0.4), scenario.grade_pct (0),
+scenario.motor_torque_Nm (0). FIELD=start:stop:n is n evenly spaced values, ends included; FIELD=v1,v2
+a list; FIELD=v one value. Every value is checked against the field's range, and the vehicle at
+every corner of the grid.
+
+The points are evaluated in chunks (--chunk points per device, a multiple of 8) by vmap, sharded over
+every device: the CPU cores (exposed as JAX devices) or the GPUs.
+
+outputs in DIR: table.csv (one row per design point: the grid values, the outputs, with --grad the
+d(output)/d(field) columns; table.parquet too when pyarrow is installed), summary.json (grid, timing,
+devices, output ranges, with --grad the fields ranked by how far they move each output over the
+grid) and one figure per output (OUTPUT.png: lines, or a heatmap over two long numeric axes).
+Exit status 1 when some points did not converge or came out non-finite (they stay in the table).
+"""
+
+
+EPILOG_FIT = """\
+examples:
+  tdyn fit data/ewh35/campaign --out results/
+      the default free set on the shipped synthetic campaign (truth in data/ewh35/campaign/truth.toml)
+  tdyn fit data/ewh35/campaign --free ground.K_m ground.f_r=0.01:0.04 --prior ground.f_r=0.02:0.005 --out out/fit2
+      two free parameters, one with its own bounds and a Gaussian prior
+  tdyn fit data/ewh35/campaign --multistart 16 --out out/ms     16 starts spread over the bounds
+  tdyn fit data/paper2019 --out out/paper     the seed study's published numbers (steady targets)
+  tdyn fit data/ewh35/campaign --out results/ --resume          continue a killed fit
+
+free parameters are dotted vehicle fields, NAME or NAME=LO:HI (default bounds: docs/model.md section 9).
+The default free set is ground.K_m ground.phi_deg ground.f_r tire.k_z_N_per_m tire.eta_r
+body.cog_x_m body.cog_y_m (on Bekker soil: ground.n ground.k_phi_N_per_m_n2 ground.c_Pa
+ground.phi_deg ground.K_m). Time-series runs get a sensor offset each (--no-offsets drops them).
+
+outputs in DIR: fit.json (estimates, standard errors, 95% intervals, correlations, identifiability,
+cost history, stop reason), fitted_vehicle.toml, traces.npz, measured_vs_model.png, residuals.png,
+cost.png, correlation.png, and checkpoint.json (written every iteration, for --resume).
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from tdyn import backend, scenario, steering, study, sweep
+    from tdyn.identify.optimize import OPTIMIZERS
+    from tdyn.params import CHOICES
+
+    drives = CHOICES[("driveline", "drive")]
+
+    p = argparse.ArgumentParser(
+        prog="tdyn",
+        description="Differentiable drive-system dynamics of AWD machines without a centre differential.",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("simulate", help="roll out (or solve the steady state of) one run",
+                       description="Simulate one run of a vehicle: a rollout from rest, or the steady state.",
+                       epilog=EPILOG_SIMULATE, formatter_class=argparse.RawDescriptionHelpFormatter)
+    s.add_argument("vehicle", help="vehicle TOML file (schema: docs/model.md section 4)")
+    s.add_argument("--protocol", choices=scenario.PROTOCOLS, default="straight",
+                   help="test protocol (default straight); working-cycle and heavy-load need the hydrostatic drive; "
+                        "fws and 4ws run the steering cycle (straight, steer in, circle, steer out, stop)")
+    s.add_argument("--radius-m", type=positive("--radius-m"), help="fws/4ws: turning radius [m] (left turn)")
+    s.add_argument("--radius-convention", choices=steering.CONVENTIONS, default="reference",
+                   help="fws/4ws: --radius-m is that of the reference point (rear-axle centre for FWS, "
+                        "mid-wheelbase for 4WS; default) or of the outer front wheel")
+    s.add_argument("--distance-m", type=positive("--distance-m"),
+                   help="straight: run until this distance is covered and report the lateral deviation of the "
+                        "rear-axle centre over it (lateral_deviation_m)")
+    s.add_argument("--drive", choices=drives,
+                   help="drive source (default: the file's driveline.drive)")
+    s.add_argument("--pedal", type=finite("--pedal", 0.0, 1.0), default=0.4,
+                   help="walking pedal 0..1 for the hydrostatic drive (default 0.4)")
+    s.add_argument("--motor-auto", action="store_true",
+                   help="straight/--steady: let the hydrostatic motor shift with pressure (default: held at 80 mL/r)")
+    s.add_argument("--idle-s", type=finite("--idle-s", 0.0, 1e4), default=3.0,
+                   help="working-cycle: engine idling with the drive engaged before the pedal ramps in [s] (default 3)")
+    s.add_argument("--direct-start", action="store_true",
+                   help="working-cycle: pedal stepped at the start signal, no idle phase (the seed study's simulation)")
+    s.add_argument("--stop-s", type=finite("--stop-s", 0.0, 1e4),
+                   help="working-cycle: time of the stop signal [s] (default: none)")
+    s.add_argument("--carrier-speed-rad-s", type=finite("--carrier-speed-rad-s", 0.0, 50.0), default=3.0,
+                   help="carrier (wheel) speed command for the speed drive [rad/s] (default 3.0)")
+    s.add_argument("--motor-torque-Nm", type=finite("--motor-torque-Nm", -2000.0, 2000.0), default=0.0,
+                   help="motor shaft torque for the torque drive [N m] (default 0)")
+    s.add_argument("--grade-pct", type=finite("--grade-pct", -60.0, 60.0), default=0.0,
+                   help="uphill road grade [%%] (default 0)")
+    s.add_argument("--duration-s", type=positive("--duration-s"), default=20.0, help="rollout length [s] (default 20)")
+    s.add_argument("--ramp-s", type=finite("--ramp-s", 0.0, 1e4),
+                   help="the command (speed, torque or pedal) ramps in over this time [s] "
+                        "(default 2 for straight, 5 for working-cycle)")
+    s.add_argument("--dt-s", type=positive("--dt-s"), help="time step [s] (default: the file's sim.dt_s)")
+    s.add_argument("--steady", action="store_true", help="solve the steady state instead of rolling out")
+    s.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a vehicle field, e.g. --set body.cog_x_m=1.2 (repeatable)")
+    s.add_argument("--backend", choices=backend.NAMES, default="planar",
+                   help="planar: the planar model (default); mjx: the 3D model on MuJoCo MJX (roll, pitch, tire "
+                        "vertical dynamics, grades as planes, uneven ground; rollouts from rest only; needs "
+                        "pip install 'tdyn[mjx]')")
+    s.add_argument("--road-amplitude-m", type=finite("--road-amplitude-m", 0.0, 0.2), default=0.0,
+                   help="mjx: amplitude of the uneven test road (tdyn.mjx.terrain.uneven) [m] (default 0: flat)")
+    s.add_argument("--road-wavelength-m", type=positive("--road-wavelength-m"), default=3.0,
+                   help="mjx: wavelength of the uneven test road [m] (default 3)")
+    s.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    s.set_defaults(func=simulation.cmd_simulate)
+
+    st = sub.add_parser("study", help="reproduce a published study (paper2019: the seed study)",
+                        description="Reproduce the seed study (docs/model.md section 1): LoR and LaR sweeps, FWS and 4WS "
+                                    "circles at 8.8, 6.6, 4.7 m, the 600 kg block front and rear, each for the no-spin "
+                                    "machine and for locked, open and open-centre drivelines; tables, figures and a "
+                                    "report beside the published numbers.",
+                        epilog="example:\n  tdyn study paper2019 --out out/paper2019", formatter_class=argparse.RawDescriptionHelpFormatter)
+    st.add_argument("name", choices=study.STUDIES, help="the study")
+    st.add_argument("--vehicle", default="data/ewh35/vehicle.toml", help="vehicle TOML (default data/ewh35/vehicle.toml)")
+    st.add_argument("--data", default="data/paper2019", help="the published numbers (default data/paper2019)")
+    st.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a vehicle field, e.g. --set tire.eta_r=0.23 --set ground.K_m=0.0235 "
+                         "(a parameter set that reproduces the published LoR endpoints)")
+    st.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    st.set_defaults(func=simulation.cmd_study)
+
+    sw = sub.add_parser("sweep", help="evaluate a design grid (steady states or rollouts), with sensitivities",
+                        description="Evaluate the Cartesian product of --grid axes over vehicle and scenario fields: "
+                                    "steady states or rollouts from rest, vmapped in chunks and sharded over every "
+                                    "device; one table row per design point, figures of the chosen outputs.",
+                        epilog=EPILOG_SWEEP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sw.add_argument("vehicle", help="vehicle TOML file (schema: docs/model.md section 4)")
+    sw.add_argument("--grid", action="append", required=True, metavar="FIELD=start:stop:n|FIELD=v1,v2,...",
+                    help="a grid axis (repeatable; the first axis varies slowest in the table)")
+    sw.add_argument("--steady", action="store_true", help="solve steady states instead of rolling out")
+    sw.add_argument("--protocol", choices=sweep.SWEEP_PROTOCOLS, default="straight",
+                    help="straight (default), or turns of steer.radius_m with front-wheel or four-wheel steer "
+                         "(rollouts: the steering cycle, values at the end of the circle)")
+    sw.add_argument("--radius-convention", choices=steering.CONVENTIONS, default="reference",
+                    help="steer.radius_m is that of the reference point (default) or of the outer front wheel")
+    sw.add_argument("--duration-s", type=positive("--duration-s"), default=10.0,
+                    help="straight rollouts: length [s] (default 10)")
+    sw.add_argument("--distance-m", type=positive("--distance-m"),
+                    help="straight rollouts: report lateral_deviation_m at this path length of the rear-axle "
+                         "centre (default: at the end of the run)")
+    sw.add_argument("--outputs", nargs="+", metavar="NAME",
+                    help="scalar outputs (default front_axle_torque_Nm rear_axle_torque_Nm front_share "
+                         "windup_power_W vehicle_speed_mps yaw_rate_rad_s; straight rollouts add "
+                         "lateral_deviation_m path_m)")
+    sw.add_argument("--grad", action="store_true",
+                    help="add d(output)/d(field) columns for every numeric axis (forward mode; implicit "
+                         "derivatives through steady states)")
+    sw.add_argument("--chunk", type=count("--chunk"), metavar="N",
+                    help="design points per device per compiled call (default 2048 steady, 256 rollouts; "
+                         "rounded up to a multiple of 8); the table is the same on any number of devices")
+    sw.add_argument("--drive", choices=drives,
+                    help="drive source (default: the file's driveline.drive)")
+    sw.add_argument("--backend", choices=backend.NAMES, default="planar",
+                    help="planar model (default), or rollouts of the 3D model on flat ground (MuJoCo MJX; "
+                         "pip install 'tdyn[mjx]'; about 10x slower per point, one long compile)")
+    sw.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a vehicle field for every point, e.g. --set sim.dt_s=0.004 (repeatable)")
+    sw.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    sw.set_defaults(func=simulation.cmd_sweep)
+
+    f = sub.add_parser("fit", help="identify parameters from a dataset of logs (or published steady numbers)",
+                       description="Fit free vehicle parameters to every run of a dataset at once (Levenberg-Marquardt "
+                                   "on forward-mode Jacobians), with standard errors, 95%% intervals, correlations and "
+                                   "an identifiability report.",
+                       epilog=EPILOG_FIT, formatter_class=argparse.RawDescriptionHelpFormatter)
+    f.add_argument("dataset", help="dataset folder (dataset.toml + one CSV per run; docs/model.md section 4)")
+    f.add_argument("--free", nargs="+", metavar="FIELD[=LO:HI]", help="free parameters (replaces the default set)")
+    f.add_argument("--prior", action="append", default=[], metavar="FIELD=MEAN:SD", help="Gaussian prior on a free field")
+    f.add_argument("--multistart", type=int, default=1, metavar="N",
+                   help="N starts: the vehicle file's values, then a Halton sample of the bounds (default 1)")
+    f.add_argument("--optimizer", choices=OPTIMIZERS, default="lm", help="default lm (Levenberg-Marquardt)")
+    f.add_argument("--max-iterations", type=int, default=100, metavar="N", help="iteration budget (default 100)")
+    f.add_argument("--no-offsets", action="store_true", help="no per-run sensor offsets on the front-axle torque")
+    f.add_argument("--gain", action="store_true", help="fit a common gain of the front-axle torque sensor")
+    f.add_argument("--huber", type=positive("--huber"), metavar="DELTA",
+                   help="robust Huber loss with threshold DELTA (in units of sigma_Nm)")
+    f.add_argument("--dt-s", type=positive("--dt-s"), help="simulation grid (default: the dataset's dt_s, else the vehicle's)")
+    f.add_argument("--vehicle", help="vehicle TOML to start from (default: the one dataset.toml names)")
+    f.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a vehicle field")
+    f.add_argument("--backend", choices=backend.NAMES, default="planar",
+                   help="model of the time-series runs: planar (default) or mjx, the 3D model (slower; needs "
+                        "pip install 'tdyn[mjx]')")
+    f.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.json")
+    f.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    f.set_defaults(func=identification.cmd_fit)
+
+    c = sub.add_parser("check", help="validate a dataset folder without fitting",
+                       description="Read and validate a dataset (dataset.toml, every CSV, the vehicle) and list its runs.")
+    c.add_argument("dataset", help="dataset folder")
+    c.set_defaults(func=identification.cmd_check)
+
+    sy = sub.add_parser("synth", help="simulate a synthetic test campaign with a known truth",
+                        description="Simulate the seed study's test programme (straight, block rear, block front; FWS "
+                                    "and 4WS at 8.8, 6.6, 4.7 m) with the truth laid over the vehicle, add the documented "
+                                    "noise (identify/synth.py) and write a dataset folder labelled synthetic.",
+                        epilog="example:\n  tdyn synth data/ewh35/vehicle.toml --truth data/ewh35/campaign/truth.toml "
+                               "--noise data/ewh35/campaign/noise.toml --seed 1 --out out/campaign",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sy.add_argument("vehicle", help="vehicle TOML (the fit's starting values)")
+    sy.add_argument("--truth", required=True, help="partial vehicle TOML: the true values")
+    sy.add_argument("--noise", help="NOISE.toml (white_Nm, offset_Nm, road_Nm, road_band_Hz), or none "
+                                    "(default: the documented default noise)")
+    sy.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sy.add_argument("--rate-hz", type=positive("--rate-hz"), default=100.0, help="log rate = simulation grid (default 100)")
+    sy.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a vehicle field")
+    sy.add_argument("--record-command", action="store_true", help="write this command line into the provenance")
+    sy.add_argument("--out", required=True, metavar="DIR", help="dataset folder to write (replaced atomically)")
+    sy.set_defaults(func=identification.cmd_synth)
+
+    rp = sub.add_parser("report", help="print a fit's summary table and redraw its plots",
+                        description="Read DIR/fit.json (and traces.npz) written by tdyn fit; print the summary table "
+                                    "and redraw the plots.")
+    rp.add_argument("dir", help="the --out folder of a fit")
+    rp.set_defaults(func=identification.cmd_report)
+    return p

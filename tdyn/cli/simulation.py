@@ -1,0 +1,123 @@
+"""`tdyn simulate`, `tdyn study` and `tdyn sweep`: arguments -> library calls (tdyn.experiment, tdyn.study,
+tdyn.sweep) -> printed summaries."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from tdyn.cli.arguments import CliError, model, load
+
+
+def _protocol(args):
+    """The experiment.Protocol of `tdyn simulate`'s arguments."""
+    from tdyn import experiment
+
+    return experiment.Protocol(args.protocol, args.carrier_speed_rad_s, args.motor_torque_Nm, args.pedal,
+                               args.grade_pct, args.radius_m, args.radius_convention, args.distance_m,
+                               args.duration_s, args.ramp_s, 0.0 if args.direct_start else args.idle_s, args.stop_s,
+                               args.motor_auto)
+
+
+def cmd_simulate(args) -> int:
+    from tdyn import experiment
+
+    params = load(args)
+    out = Path(args.out)
+    backend = model(args)
+    run = experiment.build(params, _protocol(args), backend, args.steady)
+    title = experiment.label(Path(args.vehicle).name, params, run, backend)
+    if args.steady:
+        summary = experiment.write_steady(out, experiment.solve_steady(params, run), title)
+    else:
+        print(f"simulating {run.duration_s:g} s at dt = {float(params.sim.dt_s) * 1e3:g} ms ({run.n_steps} steps, "
+              f"{backend.name} backend) ...", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        outputs = experiment.simulate(params, run, backend)
+        print(f"done in {time.perf_counter() - t0:.1f} s (compile included)", file=sys.stderr)
+        summary = experiment.summary(params, run, outputs, backend)
+        experiment.write(out, params, run, outputs, summary, title)
+    _print_summary(summary)
+    print(f"wrote {out}/")
+    return 0
+
+
+def _print_summary(summary: dict) -> None:
+    f, r = summary["front_axle_torque_Nm"], summary["rear_axle_torque_Nm"]
+    print(f"{summary['source']}")
+    print(f"  front-axle torque   {f:10.1f} N m")
+    print(f"  rear-axle torque    {r:10.1f} N m")
+    print(f"  total               {f + r:10.1f} N m   front share {f / (f + r) if f + r else float('nan'):.3f}")
+    print(f"  vehicle speed       {summary['vehicle_speed_mps']:10.3f} m/s")
+    print(f"  wind-up power       {summary['windup_power_W'] / 1e3:10.2f} kW")
+    if "lateral_deviation_m" in summary:
+        print(f"  lateral deviation   {summary['lateral_deviation_m']:10.3f} m over {summary['distance_m']:g} m")
+    print("  wheel        FL        FR        RL        RR")
+    for key, scale, unit in (("wheel_torque_Nm", 1.0, "N m"), ("wheel_load_N", 1e-3, "kN"), ("wheel_slip", 100.0, "%")):
+        vals = " ".join(f"{summary[key][w] * scale:9.2f}" for w in ("FL", "FR", "RL", "RR"))
+        print(f"  {key.split('_')[1]:<8}{vals}  {unit}")
+
+
+def cmd_study(args) -> int:
+    from tdyn import study
+    from tdyn.params import load_vehicle, parse_override
+
+    data = Path(args.data)
+    if not (data / "dataset.toml").is_file():
+        raise CliError(f"{data}: no dataset.toml (run from the tdyn checkout, or pass --data DIR)")
+    vehicle = load_vehicle(args.vehicle, [parse_override(x) for x in args.set])
+    t0 = time.perf_counter()
+    results = study.run(vehicle, data, Path(args.out), progress=lambda m: print(m, file=sys.stderr, flush=True))
+    base = results[next(iter(study.VARIANTS))]
+    print(f"done in {time.perf_counter() - t0:.0f} s")
+    for a in (3, 7):
+        r = base[study.lor_label(a)]
+        print(f"  {study.lor_label(a)}: front {r['front_axle_torque_Nm']:8.0f}  rear {r['rear_axle_torque_Nm']:8.0f} N m")
+    for m in ("fws", "4ws"):
+        print(f"  {m.upper()} front-axle torque at 8.8 / 6.6 / 4.7 m: "
+              + " / ".join(f"{base[study.circle_label(m, R)]['front_axle_torque_Nm']:.0f}" for R in study.RADII_M) + " N m")
+    print(f"  block rear - block front: {base['block rear']['front_axle_torque_Nm'] - base['block front']['front_axle_torque_Nm']:.0f} N m")
+    print(f"wrote {args.out}/ (report.md, tables as .csv and .md, figures as .png)")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    import jax
+
+    from tdyn import files, sweep
+
+    params = load(args)
+    devices = jax.devices()
+    axes = [sweep.parse_grid(g) for g in args.grid]
+    prepared = sweep.prepare(params, axes, args.steady, args.protocol, args.outputs, args.grad, args.duration_s,
+                             args.distance_m, args.radius_convention, args.chunk, model(args))
+    print(f"sweeping {prepared.n} design points ({' x '.join(f'{a.name} [{len(a.values)}]' for a in axes)}), "
+          f"{'steady states' if args.steady else args.protocol + ' rollouts'}{', with sensitivities' if args.grad else ''}"
+          f", drive {params.driveline.drive}, {args.backend} backend, on {len(devices)} {devices[0].platform} "
+          "device(s); the first chunk includes the compile", file=sys.stderr, flush=True)
+    result = sweep.evaluate(prepared, devices, progress=True)
+    summary = sweep.summary(result, str(args.vehicle), params.driveline.drive)
+    out = Path(args.out)
+    if jax.process_index() == 0:
+        made = sweep.write(out, result)
+        files.write_json(out / "summary.json", summary)
+        sweep.write_figures(out, result)
+    _print_sweep(result, summary)
+    if summary["failed_points"]:
+        print(f"tdyn: {summary['failed_points']} of {result.n} design points did not converge or are non-finite "
+              "(kept in the table; see steady_converged)", file=sys.stderr)
+        return 1
+    print(f"wrote {out}/ ({', '.join(made)}, summary.json, figures)")
+    return 0
+
+
+def _print_sweep(result, summary) -> None:
+    print(f"{result.n} design points in {result.wall_s:.1f} s ({result.n / result.wall_s:.3g} points/s, compile "
+          f"included) on {result.devices} device(s), chunks of {result.chunk} ({result.chunk // result.devices} per device)")
+    print(f"  {'output':<24} {'min':>12} {'max':>12}")
+    for k, (lo, hi) in summary["ranges"].items():
+        print(f"  {k:<24} {lo:12.5g} {hi:12.5g}")
+    for k, ranked in summary.get("sensitivity", {}).items():
+        top = ", ".join(f"{r['field']} {r['mean_abs_derivative_times_span']:.3g}" for r in ranked[:3])
+        print(f"  {k} moves most with: {top}  (mean |d/d field| x span)")
