@@ -23,6 +23,11 @@ from tdyn.params import DrivelineParams, TireParams
 
 # Width of the smooth decision which wheel of an axle has the higher speed demand, in slip units.
 DEMAND_SLIP_WIDTH = 1e-3
+# Width of the smooth power-flow direction of the efficiencies [W]: the power a 1 bar pressure moves
+# through the pump at idle (the hydraulics' former 1 bar pressure width), under 0.2 % of the engine's
+# rated power, so every operating point that moves the machine is beyond a few widths (exact), while
+# the switch at standstill spans a speed of POWER_WIDTH_W / T, about 0.01 rad/s at 10 kN m.
+POWER_WIDTH_W = 100.0
 
 
 def coordinates(driveline: DrivelineParams) -> np.ndarray:
@@ -42,16 +47,22 @@ def inertias(driveline: DrivelineParams, tire: TireParams, A: np.ndarray):
     return M.at[0].add(reflected)
 
 
-def efficiency_factor(T, eta, w=1.0):
-    """eta^s with s = tanh(T / w), the smooth sign of the transmitted torque (or pressure) T: losses by
-    power-flow direction, exact beyond a few widths w from zero."""
-    return eta ** jnp.tanh(T / w)
+def efficiency_factor(T, omega, eta, w=POWER_WIDTH_W):
+    """eta^s with s = tanh(T omega / w), the smooth sign of the transmitted power P = T omega [W]
+    (docs/model.md section 3.4). T [N m] and omega [rad/s] are the torque and speed of one shaft of the
+    element; the caller multiplies its output-side torque (or divides its input-side torque) by the
+    factor, so the loss sits on the side the power leaves: output = eta * input in drive (P > 0, also
+    reversing, T < 0 and omega < 0), and the roles swap in overrun (P < 0). Exact (|s| = 1 to 1e-4)
+    beyond 5 widths; at P = 0 it is 1: no power, no loss to assign, and the law stays odd in P.
+    Smooth everywhere, with finite gradients at T = 0 and omega = 0 (eta > 0)."""
+    return eta ** jnp.tanh(T * omega / w)
 
 
-def carrier_torque(driveline: DrivelineParams, T_motor):
-    """Torque at the differential carriers from the motor torque [N m]: i_g * i_0 * eta_g^s * T_m."""
+def carrier_torque(driveline: DrivelineParams, T_motor, omega_motor):
+    """Torque at the differential carriers [N m] from the motor torque T_m [N m] at motor speed
+    omega_m [rad/s]: i_g * i_0 * eta_g^s * T_m, s the smooth sign of T_m omega_m (docs/model.md section 3.4)."""
     i = driveline.gear_ratio * driveline.axle_ratio
-    return i * T_motor * efficiency_factor(T_motor, driveline.gear_efficiency)
+    return i * T_motor * efficiency_factor(T_motor, omega_motor, driveline.gear_efficiency)
 
 
 def motor_speed(driveline: DrivelineParams, omega_c):
@@ -59,12 +70,13 @@ def motor_speed(driveline: DrivelineParams, omega_c):
     return driveline.gear_ratio * driveline.axle_ratio * omega_c
 
 
-def shaft_torque(driveline: DrivelineParams, T_axle):
-    """Propeller-shaft torque [N m] of an axle carrying wheel torque T_axle: T / (i_0 * eta_a^s).
+def shaft_torque(driveline: DrivelineParams, T_axle, omega_axle):
+    """Propeller-shaft torque [N m] of an axle carrying wheel torque T_axle [N m] at the axle's mean
+    wheel speed omega_axle [rad/s]: T / (i_0 * eta_a^s), s the smooth sign of T_axle omega_axle.
 
     The front one is the measured channel, "front-axle torque" (docs/model.md section 3.4).
     """
-    return T_axle / (driveline.axle_ratio * efficiency_factor(T_axle, driveline.axle_efficiency))
+    return T_axle / (driveline.axle_ratio * efficiency_factor(T_axle, omega_axle, driveline.axle_efficiency))
 
 
 def nospin_lock(sx_locked, T_locked, width_Nm):

@@ -113,14 +113,19 @@ def motor_fraction_target(h: HydraulicParams, spool, large):
 
 
 def units(h: HydraulicParams, omega_e, eps_p, dp, eps_m, omega_m):
-    """Flows [m^3/s] and shaft torques [N m] of pump and motor:
-    Q_p = eps_p V_p omega_e/(2 pi) - C_lp dp,  T_p = eps_p V_p dp / (2 pi eta_hm^s),
-    Q_m = eps_m V_m omega_m/(2 pi) + C_lm dp,  T_m = eps_m V_m dp eta_hm^s / (2 pi)."""
+    """Flows [m^3/s] and shaft torques [N m] of pump and motor (docs/model.md section 3.5):
+    Q_p = eps_p V_p omega_e/(2 pi) - C_lp dp,  T_p = T_ip / eta_hm^s_p,  T_ip = eps_p V_p dp / (2 pi),
+    Q_m = eps_m V_m omega_m/(2 pi) + C_lm dp,  T_m = T_im eta_hm^s_m,   T_im = eps_m V_m dp / (2 pi),
+    s the smooth sign of the unit's ideal shaft power T_i omega: a pump driven by the engine (s_p = 1)
+    takes more than its ideal torque, one motored by the line (overrun, s_p = -1) gives less; a motor
+    driving the wheels gives less, one driven by them (braking through the line) takes more."""
     two_pi = 2.0 * math.pi
     Q_p = eps_p * h.pump_displacement_m3 * omega_e / two_pi - pump_leakage(h) * dp
-    T_p = eps_p * h.pump_displacement_m3 * dp / two_pi / dl.efficiency_factor(dp, h.pump_eta_hm, PRESSURE_WIDTH_PA)
+    T_ip = eps_p * h.pump_displacement_m3 * dp / two_pi
+    T_p = T_ip / dl.efficiency_factor(T_ip, omega_e, h.pump_eta_hm)
     Q_m = eps_m * h.motor_displacement_m3 * omega_m / two_pi + motor_leakage(h) * dp
-    T_m = eps_m * h.motor_displacement_m3 * dp / two_pi * dl.efficiency_factor(dp, h.motor_eta_hm, PRESSURE_WIDTH_PA)
+    T_im = eps_m * h.motor_displacement_m3 * dp / two_pi
+    T_m = T_im * dl.efficiency_factor(T_im, omega_m, h.motor_eta_hm)
     return Q_p, T_p, Q_m, T_m
 
 
@@ -164,7 +169,7 @@ def drive(params, s, omega_c, load_torque, inertia, inputs):
         "hydraulic_power_W": dp * Q_p,
         "motor_shaft_power_W": T_m * omega_m,
     }
-    return dl.carrier_torque(d, T_m), rates, outputs
+    return dl.carrier_torque(d, T_m, omega_m), rates, outputs
 
 
 def steady_guess(params, inputs, load_torque):
@@ -172,20 +177,27 @@ def steady_guess(params, inputs, load_torque):
 
     The motor torque carries load_torque [N m at the carriers]; the motor displacement is the one the
     shift logic settles on at that torque; the engine speed sits below the governor setpoint by the
-    droop the pump torque causes; the carrier speed follows the pump flow less the leakages.
+    droop the pump torque causes; the carrier speed follows the pump flow less the leakages. The
+    efficiencies are inverted with the power-flow sign of `units`: the guess drives forwards (pump
+    flow >= 0, omega_m > 0), so the motor's power has the sign of its torque (nominal speed omega_fwd,
+    the motor speed of the full pump stroke) and the pump's that of dp.
     """
     h, d = params.hydraulics, params.driveline
     two_pi = 2.0 * math.pi
-    T_m = load_torque / (d.gear_ratio * d.axle_ratio)
-    dp_small = T_m * two_pi / (h.motor_eps_min * h.motor_displacement_m3 * h.motor_eta_hm)
+    omega_set = governor_setpoint(h, inputs.pedal)
+    omega_fwd = omega_set * h.pump_displacement_m3 / h.motor_displacement_m3
+    T_ideal = load_torque / (d.gear_ratio * d.axle_ratio)
+    T_m = T_ideal / dl.efficiency_factor(T_ideal, omega_fwd, d.gear_efficiency)
+    eta_m = dl.efficiency_factor(T_m, omega_fwd, h.motor_eta_hm)
+    dp_small = T_m * two_pi / (h.motor_eps_min * h.motor_displacement_m3 * eta_m)
     large = jnp.maximum(inputs.motor_large, jnp.where(dp_small > h.motor_shift_up_Pa, 1.0, 0.0))
     eps_m = h.motor_eps_min + large * (1.0 - h.motor_eps_min)
-    dp = T_m * two_pi / (eps_m * h.motor_displacement_m3 * h.motor_eta_hm)
-    omega_set = governor_setpoint(h, inputs.pedal)
+    dp = T_m * two_pi / (eps_m * h.motor_displacement_m3 * eta_m)
     omega_e = omega_set
     for _ in range(3):
         eps_p = pump_setpoint(h, omega_e, dp, inputs.drive_enable)
-        T_p = eps_p * h.pump_displacement_m3 * dp / (two_pi * h.pump_eta_hm)
+        T_ip = eps_p * h.pump_displacement_m3 * dp / two_pi
+        T_p = T_ip / dl.efficiency_factor(T_ip, omega_e, h.pump_eta_hm)
         omega_e = omega_set - T_p * h.engine_droop * h.engine_max_rpm * RPM / h.engine_peak_torque_Nm
     Q_p = eps_p * h.pump_displacement_m3 * omega_e / two_pi - (pump_leakage(h) + h.line_leakage_m3_per_s_Pa) * dp
     omega_m = two_pi * (Q_p - relief_flow(h, dp) - motor_leakage(h) * dp) / (eps_m * h.motor_displacement_m3)

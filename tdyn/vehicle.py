@@ -69,7 +69,8 @@ def _speed_carrier(params, s, omega_c, load_torque, inertia, inputs):
 
 
 def _torque_carrier(params, s, omega_c, load_torque, inertia, inputs):
-    T = dl.carrier_torque(params.driveline, inputs.motor_torque_Nm)
+    d = params.driveline
+    T = dl.carrier_torque(d, inputs.motor_torque_Nm, dl.motor_speed(d, omega_c))
     return DriveOut(T, s, {"drive_torque_Nm": T})
 
 
@@ -197,8 +198,8 @@ def wheels(params: VehicleParams, W, vxw, vyw, q, drive_states, inputs: Inputs) 
     T_shaft_w = T_w + lam * params.tire.wheel_inertia_kg_m2 * (jnp.asarray(A) @ q_rate)
     P_w = T_w * omega
     outputs = {
-        "front_axle_torque_Nm": dl.shaft_torque(d, T_shaft_w[0] + T_shaft_w[1]),
-        "rear_axle_torque_Nm": dl.shaft_torque(d, T_shaft_w[2] + T_shaft_w[3]),
+        "front_axle_torque_Nm": dl.shaft_torque(d, T_shaft_w[0] + T_shaft_w[1], 0.5 * (omega[0] + omega[1])),
+        "rear_axle_torque_Nm": dl.shaft_torque(d, T_shaft_w[2] + T_shaft_w[3], 0.5 * (omega[2] + omega[3])),
         "carrier_speed_rad_s": q[0],
         "motor_speed_rad_s": dl.motor_speed(d, q[0]),
         "wheel_torque_Nm": T_w,

@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -37,13 +38,64 @@ def test_open_differential_equilibrium_is_equal_torques():
     assert np.any((A.T @ np.array([300.0, 200.0, 300.0, 300.0]))[1:] != 0)
 
 
-def test_efficiency_by_power_flow_direction():
-    d = dataclasses.replace(REF.driveline, gear_efficiency=jnp.asarray(0.9), axle_efficiency=jnp.asarray(0.95))
-    assert float(dl.carrier_torque(d, 100.0)) == pytest.approx(26.85 * 100 * 0.9, rel=1e-3)
-    assert float(dl.carrier_torque(d, -100.0)) == pytest.approx(-26.85 * 100 / 0.9, rel=1e-3)
-    assert float(dl.shaft_torque(d, 1000.0)) == pytest.approx(1000 / 0.95, rel=1e-3)
-    assert float(dl.shaft_torque(d, -1000.0)) == pytest.approx(-1000 * 0.95, rel=1e-3)
-    assert float(dl.motor_speed(d, 2.0)) == pytest.approx(2.0 * 26.85)
+LOSSY = dataclasses.replace(REF.driveline, gear_efficiency=jnp.asarray(0.9), axle_efficiency=jnp.asarray(0.95))
+I_TOTAL = float(LOSSY.gear_ratio * LOSSY.axle_ratio)
+I_AXLE = float(LOSSY.axle_ratio)
+
+
+def gearbox_powers(T_m, omega_m):
+    """(motor power, carrier power) [W] through the lossy gearbox."""
+    T_c = float(dl.carrier_torque(LOSSY, T_m, omega_m))
+    return T_m * omega_m, T_c * omega_m / I_TOTAL
+
+
+def axle_powers(T_axle, omega_axle):
+    """(propeller-shaft power, wheel power) [W] through the lossy axle."""
+    T_s = float(dl.shaft_torque(LOSSY, T_axle, omega_axle))
+    return T_s * I_AXLE * omega_axle, T_axle * omega_axle
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0], ids=["forwards", "reverse"])
+def test_drive_loses_on_the_output_side_forwards_and_in_reverse(sign):
+    """Drive, forwards (T, omega > 0) and reversing (T, omega < 0): the power flows motor -> wheels, so
+    the output torque is eta times the ideal one in both directions, and output power = eta * input."""
+    T_c = float(dl.carrier_torque(LOSSY, sign * 100.0, sign * 150.0))
+    assert T_c == pytest.approx(sign * I_TOTAL * 100.0 * 0.9, rel=1e-9)
+    assert float(dl.shaft_torque(LOSSY, sign * 1000.0, sign * 5.0)) == pytest.approx(sign * 1000.0 / (I_AXLE * 0.95), rel=1e-9)
+    P_in, P_out = gearbox_powers(sign * 100.0, sign * 150.0)
+    assert P_in > 0 and P_out == pytest.approx(0.9 * P_in, rel=1e-9)
+    P_in, P_out = axle_powers(sign * 1000.0, sign * 5.0)
+    assert P_in > 0 and P_out == pytest.approx(0.95 * P_in, rel=1e-9)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0], ids=["forwards", "reverse"])
+def test_overrun_moves_the_loss_to_the_motor_side(sign):
+    """Overrun (torque against speed: the wheels drive the motor): the motor receives eta times the
+    carrier's power, so the carrier torque is the motor torque over eta, and the axle shaft gets eta
+    times the wheels' power. The old torque-sign law had the loss on the wrong side when reversing."""
+    T_m, omega_m = -sign * 100.0, sign * 150.0
+    assert float(dl.carrier_torque(LOSSY, T_m, omega_m)) == pytest.approx(I_TOTAL * T_m / 0.9, rel=1e-9)
+    P_motor, P_carrier = gearbox_powers(T_m, omega_m)
+    assert P_carrier < 0 and P_motor == pytest.approx(0.9 * P_carrier, rel=1e-9)
+    P_shaft, P_wheels = axle_powers(-sign * 1000.0, sign * 5.0)
+    assert P_wheels < 0 and P_shaft == pytest.approx(0.95 * P_wheels, rel=1e-9)
+
+
+def test_factor_is_one_at_zero_power_and_exact_beyond_five_widths():
+    w = dl.POWER_WIDTH_W
+    assert float(dl.efficiency_factor(0.0, 150.0, 0.9)) == 1.0
+    assert float(dl.efficiency_factor(2000.0, 0.0, 0.9)) == 1.0
+    assert float(dl.efficiency_factor(1.0, 5.0 * w, 0.9)) == pytest.approx(0.9, rel=1e-5)
+    assert float(dl.efficiency_factor(-1.0, 5.0 * w, 0.9)) == pytest.approx(1 / 0.9, rel=1e-5)
+    s = np.asarray([dl.efficiency_factor(T, 1.0, 0.9) for T in np.linspace(-3 * w, 3 * w, 61)])
+    assert np.all(np.diff(s) < 0)  # monotone from 1/eta (overrun) to eta (drive)
+
+
+def test_unit_efficiency_is_bit_exact():
+    """The reference vehicle's efficiencies of 1.0: the gear train is the ideal ratio, to the bit."""
+    for T, omega in ((123.4, -5.0), (-7.0, 0.0), (0.0, 0.0)):
+        assert float(dl.carrier_torque(REF.driveline, T, omega)) == float(REF.driveline.gear_ratio * REF.driveline.axle_ratio * T)
+        assert float(dl.shaft_torque(REF.driveline, T, omega)) == float(T / REF.driveline.axle_ratio)
 
 
 def test_nospin_drive_both_locked():
@@ -81,7 +133,19 @@ def test_check_grads_nospin(T):
                 order=1, modes=("fwd", "rev"), eps=1e-6)
 
 
-def test_check_grads_efficiency():
-    d = dataclasses.replace(REF.driveline, gear_efficiency=jnp.asarray(0.9), axle_efficiency=jnp.asarray(0.95))
-    check_grads(lambda T: jnp.stack([dl.carrier_torque(d, T), dl.shaft_torque(d, T)]), (0.3,), order=1,
-                modes=("fwd", "rev"), eps=1e-6)
+@pytest.mark.parametrize("T,omega", [(0.0, 0.0), (0.0, 40.0), (300.0, 0.0), (-300.0, 0.2), (50.0, -3.0)])
+def test_efficiency_gradients_finite_at_standstill_and_zero_torque(T, omega):
+    """d/d(T, omega, eta) of the gearbox and axle torques: finite, and jax.grad equals central
+    differences, at standstill, zero torque and within the power width."""
+    def f(x):
+        d = dataclasses.replace(LOSSY, gear_efficiency=x[2], axle_efficiency=x[2] + 0.05)
+        return jnp.stack([dl.carrier_torque(d, x[0], x[1]), dl.shaft_torque(d, x[0], x[1])])
+
+    x0 = jnp.array([T, omega, 0.9])
+    jac = np.asarray(jax.jacrev(f)(x0))
+    assert np.all(np.isfinite(jac))
+    h = 1e-5
+    for i in range(3):
+        fd = (np.asarray(f(x0.at[i].add(h))) - np.asarray(f(x0.at[i].add(-h)))) / (2 * h)
+        np.testing.assert_allclose(jac[:, i], fd, rtol=1e-6, atol=1e-6)
+    check_grads(f, (x0,), order=2, modes=("fwd", "rev"), eps=1e-5)

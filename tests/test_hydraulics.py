@@ -56,6 +56,54 @@ def test_motor_torque_is_eps_V_dp_eta_over_2pi():
     assert float(T_p) == pytest.approx(0.5 * float(H.pump_displacement_m3) * dp / (2 * math.pi * float(H.pump_eta_hm)), rel=1e-9)
 
 
+def ideal_torques(omega_e, eps_p, dp, eps_m):
+    """(pump, motor) ideal torques eps V dp / (2 pi) [N m]."""
+    return (eps_p * float(H.pump_displacement_m3) * dp / (2 * math.pi),
+            eps_m * float(H.motor_displacement_m3) * dp / (2 * math.pi))
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0], ids=["forwards", "reverse"])
+def test_units_in_drive_lose_on_the_output_side_forwards_and_in_reverse(sign):
+    """Drive (engine -> pump -> line -> motor -> wheels), forwards (dp > 0, omega_m > 0) and in reverse
+    (dp < 0, omega_m < 0): pump shaft power * eta_p = ideal hydraulic power, motor shaft power = eta_m *
+    its ideal hydraulic power, with the same efficiency both ways."""
+    dp, omega_e, omega_m = sign * 200e5, 150.0, sign * 80.0
+    eps_p = 0.5 * sign  # reversing: the pump strokes over centre and keeps pumping (dp eps_p > 0)
+    _, T_p, _, T_m = hy.units(H, omega_e, eps_p, dp, 0.7, omega_m)
+    Ti_p, Ti_m = ideal_torques(omega_e, eps_p, dp, 0.7)
+    assert float(T_p) * omega_e * float(H.pump_eta_hm) == pytest.approx(Ti_p * omega_e, rel=1e-9)
+    assert float(T_m) * omega_m == pytest.approx(float(H.motor_eta_hm) * Ti_m * omega_m, rel=1e-9)
+    assert float(T_m) * omega_m > 0
+
+
+def test_units_in_overrun_lose_on_the_wheel_side():
+    """Overrun (the wheels drive the motor against the line, which motors the pump and the engine):
+    the motor's hydraulic power is eta_m times its shaft power, the pump's shaft power eta_p times its
+    hydraulic power. The torque-sign law put both losses on the wrong side when reversing."""
+    dp, omega_e, omega_m = -150e5, 150.0, 80.0
+    _, T_p, _, T_m = hy.units(H, omega_e, 0.5, dp, 0.7, omega_m)
+    Ti_p, Ti_m = ideal_torques(omega_e, 0.5, dp, 0.7)
+    assert Ti_m * omega_m == pytest.approx(float(H.motor_eta_hm) * float(T_m) * omega_m, rel=1e-9)
+    assert float(T_p) * omega_e == pytest.approx(float(H.pump_eta_hm) * Ti_p * omega_e, rel=1e-9)
+    _, _, _, T_back = hy.units(H, omega_e, 0.5, -dp, 0.7, -omega_m)  # reversing, braking: dp > 0, omega_m < 0
+    assert float(T_back) == pytest.approx(-Ti_m / float(H.motor_eta_hm), rel=1e-9)
+
+
+@pytest.mark.parametrize("dp,omega", [(0.0, 0.0), (0.0, 80.0), (200e5, 0.0), (-1e4, 1.0)])
+def test_unit_torques_have_finite_exact_gradients_at_standstill_and_zero_pressure(dp, omega):
+    """jax.grad of the pump and motor torques against central differences where the power is zero or
+    within its smoothing width (motor at standstill, no pressure)."""
+    def f(x):
+        return jnp.stack(hy.units(H, x[1] + 150.0, 0.5, x[0] * 1e5, 0.7, x[1])[1::2])
+
+    x0 = jnp.array([dp / 1e5, omega])
+    jac = np.asarray(jax.jacrev(f)(x0))
+    assert np.all(np.isfinite(jac))
+    for i in range(2):
+        fd = (np.asarray(f(x0.at[i].add(1e-5))) - np.asarray(f(x0.at[i].add(-1e-5)))) / 2e-5
+        np.testing.assert_allclose(jac[:, i], fd, rtol=1e-6, atol=1e-6)
+
+
 def test_leakage_from_rated_volumetric_efficiency():
     C = hy.leakage_coefficient(90e-6, 0.95, 2400.0, 400e5)
     Q_ideal = 90e-6 * 2400.0 / 60.0
