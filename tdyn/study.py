@@ -5,7 +5,8 @@ block), solved in one vmapped batch per driveline variant; the lateral drift per
 rollout sweep (tdyn.sweep) per variant. Published numbers come from the data/paper2019 dataset. Runs use the
 prescribed-speed drive at the seed study's carrier speed (3 rad/s, about 1.6 m/s): in a steady state
 the axle torques do not depend on which source holds the speed. Turning radii are those of the
-reference point (rear-axle centre for FWS, mid-wheelbase for 4WS).
+reference point (rear-axle centre for FWS, mid-wheelbase for 4WS). `findings` judges each finding
+of data/paper2019/findings.toml on the machine's variant by a stated rule (findings.csv, report.md).
 """
 
 from __future__ import annotations
@@ -152,6 +153,84 @@ def tables(results: dict, pub: dict) -> dict[str, list[dict]]:
     return {"lor_sweep": lor, "lar_sweep": lar, "steering": steer, "block": block, "variants": variants}
 
 
+NOT_EVALUATED = "not evaluated"
+ROLLOUT_ONLY = {"startup-spike": "needs a rollout: tdyn simulate --protocol working-cycle --direct-start"}
+FINDINGS_COLUMNS = ("id", "finding", "model", "published", "rule", "reproduced")
+
+
+def _lor_finding(base: dict, pub: dict):
+    f = np.array([base[lor_label(a)][T[0]] for a in LOR])
+    r = np.array([base[lor_label(a)][T[1]] for a in LOR])
+    spread = float(np.max(np.abs((f + r) / np.mean(f + r) - 1)))
+    ends = [pub["lor-sweep"].get(lor_label(a), {}) for a in (LOR[0], LOR[-1])]
+    pf, pr = ([e.get(k, float("nan")) for e in ends] for k in T)
+    return (f"front {f[0]:.0f} -> {f[-1]:.0f}, rear {r[0]:.0f} -> {r[-1]:.0f} N m, total within {100 * spread:.1f} % of its mean",
+            f"front {pf[0]:.0f} -> {pf[1]:.0f}, rear {pr[0]:.0f} -> {pr[1]:.0f} N m",
+            "front rises and rear falls monotonically from LoR 3:7 to 7:3, total within 5 % of its mean",
+            bool(np.all(np.diff(f) > 0) and np.all(np.diff(r) < 0) and spread < 0.05))
+
+
+def _lar_finding(base: dict, pub: dict):
+    d = {a: base[lar_label(a)]["lateral_deviation_per_100m_m"] for a in LAR}
+    grows = all(abs(d[a]) < abs(d[b]) for side in (LAR[LAR.index(5):], LAR[LAR.index(5)::-1]) for a, b in zip(side, side[1:]))
+    return ("drift " + " / ".join(f"{d[a]:+.3f}" for a in LAR) + " m per 100 m at LaR " + " / ".join(f"{a}:{10 - a}" for a in LAR),
+            "zero at 5:5, growing with the offset (no numbers)",
+            "|drift| at 5:5 under 0.01 m per 100 m and growing strictly with |LaR - 5:5| on both sides",
+            bool(abs(d[5]) < 0.01 and grows))
+
+
+def _circle_fronts(base: dict, mode: str) -> np.ndarray:
+    return np.array([base[circle_label(mode, R)][T[0]] for R in RADII_M])
+
+
+def _fws_finding(base: dict, pub: dict):
+    f, f0 = _circle_fronts(base, "fws"), base["straight"][T[0]]
+    return (f"front {f0:.0f} straight, " + " / ".join(f"{v:.0f}" for v in f) + " N m at " + " / ".join(f"{R:g}" for R in RADII_M) + " m",
+            "falls with the radius, negative at 4.7 m (no numbers)",
+            f"front below the straight value at {RADII_M[0]:g} m, falling as the radius shrinks, negative at {RADII_M[-1]:g} m",
+            bool(f[0] < f0 and np.all(np.diff(f) < 0) and f[-1] < 0))
+
+
+def _4ws_finding(base: dict, pub: dict):
+    f0 = base["straight"][T[0]]
+    f, r = _circle_fronts(base, "4ws"), np.array([base[circle_label("4ws", R)][T[1]] for R in RADII_M])
+    change, change_fws = np.max(np.abs(f - f0)), np.max(np.abs(_circle_fronts(base, "fws") - f0))
+    return ("front/rear " + ", ".join(f"{a:.0f}/{b:.0f}" for a, b in zip(f, r)) + f" N m; front change {change:.0f} vs FWS {change_fws:.0f} N m",
+            "both axles positive, a smaller change than FWS (no numbers)",
+            "front and rear positive at every radius, the front's largest change from straight smaller than FWS's",
+            bool(np.all(f > 0) and np.all(r > 0) and change < change_fws))
+
+
+def _block_finding(base: dict, pub: dict):
+    rear, front = base["block rear"][T[0]], base["block front"][T[0]]
+    p_rear, p_front = pub["block"]["block rear"][T[0]], pub["block"]["block front"][T[0]]
+    return (f"block rear {rear:.0f}, front {front:.0f} N m (rear - front {rear - front:+.0f})",
+            f"about {p_rear:.0f} N m at the rear, about {p_rear - p_front:.0f} N m less at the front",
+            f"rear - front between +10 and +150 N m, block rear within 5 % of {p_rear:.0f} N m",
+            bool(10.0 < rear - front < 150.0 and abs(rear / p_rear - 1) < 0.05))
+
+
+FINDING_RULES = {"lor-front-rises": _lor_finding, "lar-drift": _lar_finding, "fws-front-dragged": _fws_finding,
+                 "4ws-both-drive": _4ws_finding, "block-rear-raises-front": _block_finding}
+
+
+def findings(results: dict, pub: dict, data_dir: Path) -> list[dict]:
+    """One row per finding of data_dir/findings.toml, judged on the machine's variant (the first of
+    VARIANTS): {id, finding, model, published, rule, reproduced ("yes", "no" or "not evaluated (why)")}.
+    Model and published numbers are front/rear propeller-shaft torques [N m] and drifts [m per 100 m]."""
+    base = results[next(iter(VARIANTS))]
+    rows = []
+    for f in tomllib.loads((data_dir / "findings.toml").read_text())["finding"]:
+        rule = FINDING_RULES.get(f["id"])
+        if rule is None:
+            why = ROLLOUT_ONLY.get(f["id"], "no rule in tdyn.study.FINDING_RULES")
+            rows.append(dict(zip(FINDINGS_COLUMNS, (f["id"], f["text"], "", "", "", f"{NOT_EVALUATED} ({why})"))))
+            continue
+        model, published_text, rule_text, ok = rule(base, pub)
+        rows.append(dict(zip(FINDINGS_COLUMNS, (f["id"], f["text"], model, published_text, rule_text, "yes" if ok else "no"))))
+    return rows
+
+
 def _texts(rows: list[dict]) -> tuple[str, str]:
     """(CSV, markdown) of a table; numbers to 4 significant figures, missing values empty."""
     cols = list(rows[0])
@@ -269,16 +348,20 @@ def figures(results: dict, pub: dict, out: Path) -> list[str]:
 
 
 def run(vehicle: VehicleParams, data_dir: Path, out: Path, progress=print) -> dict:
-    """Run the whole study and write its tables (CSV, markdown), figures and report.md to out."""
+    """Run the whole study and write its tables (CSV, markdown), findings.csv, figures and report.md
+    (the findings first) to out."""
     pub = published(data_dir)
     results = {}
     for i, (name, (axle_diff, centre)) in enumerate(VARIANTS.items()):
         progress(f"[{i + 1}/{len(VARIANTS)}] {name} ...")
         results[name] = evaluate(variant(vehicle, axle_diff, centre))
     tabs = tables(results, pub)
+    csv_text, md = _texts(findings(results, pub, data_dir))
+    files.atomic_write_text(out / "findings.csv", csv_text)
     report = ["# The seed study reproduced (tdyn study paper2019)", "",
               "Steady states at 3 rad/s carrier speed (speed drive); radii of the reference point; "
-              "published numbers from data/paper2019. The model uses the vehicle file's parameters, not fitted ones.", ""]
+              "published numbers from data/paper2019. The model uses the vehicle file's parameters, not fitted ones.", "",
+              f"## findings ({next(iter(VARIANTS))})", "", md]
     for name, rows in tabs.items():
         csv_text, md = _texts(rows)
         files.atomic_write_text(out / f"{name}.csv", csv_text)

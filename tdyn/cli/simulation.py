@@ -69,16 +69,10 @@ def cmd_study(args) -> int:
     vehicle = load_vehicle(args.vehicle, [parse_override(x) for x in args.set])
     t0 = time.perf_counter()
     results = study.run(vehicle, data, Path(args.out), progress=lambda m: print(m, file=sys.stderr, flush=True))
-    base = results[next(iter(study.VARIANTS))]
-    print(f"done in {time.perf_counter() - t0:.0f} s")
-    for a in (3, 7):
-        r = base[study.lor_label(a)]
-        print(f"  {study.lor_label(a)}: front {r['front_axle_torque_Nm']:8.0f}  rear {r['rear_axle_torque_Nm']:8.0f} N m")
-    for m in ("fws", "4ws"):
-        print(f"  {m.upper()} front-axle torque at 8.8 / 6.6 / 4.7 m: "
-              + " / ".join(f"{base[study.circle_label(m, R)]['front_axle_torque_Nm']:.0f}" for R in study.RADII_M) + " N m")
-    print(f"  block rear - block front: {base['block rear']['front_axle_torque_Nm'] - base['block front']['front_axle_torque_Nm']:.0f} N m")
-    print(f"wrote {args.out}/ (report.md, tables as .csv and .md, figures as .png)")
+    print(f"done in {time.perf_counter() - t0:.0f} s; findings ({next(iter(study.VARIANTS))}):")
+    for row in study.findings(results, study.published(data), data):
+        print(f"  {row['id']:<24} {row['reproduced']:<4} model: {row['model'] or '-'}; published: {row['published'] or '-'}")
+    print(f"wrote {args.out}/ (report.md, findings.csv, results.json, tables as .csv and .md, figures as .png)")
     return 0
 
 
