@@ -174,7 +174,7 @@ class DrivelineParams:
 
 @pytree_dataclass
 class HydraulicParams:
-    """Hydrostatic drive (docs/model.md section 3.5, section 9): diesel engine with all-speed governor, speed-sensitive
+    """Hydrostatic drive (docs/model.md sections 3.5 and 9): diesel engine, all-speed governor, speed-sensitive
     variable pump, closed-circuit line, relief valves, two-position motor. Displacements in m^3/rev,
     pressures in Pa: differential pressures of the closed circuit, high side minus the boost side
     (the boost pressure itself only offsets the logged line pressure)."""
