@@ -7,7 +7,17 @@ Both models sit behind one interface, `tdyn.backend` (`Planar()`, `MJX(terrain=.
 (`pip install 'tdyn[mjx]'`); importing tdyn does not import it.
 """
 
-from tdyn import backend as backend
+import pathlib as _pathlib
+
+# In a source checkout the identification code is the top-level identify/ folder, which the installed
+# distribution maps to tdyn.identify (pyproject.toml, package-dir). When this tdyn is the checkout's
+# own (`python -m tdyn` run from the checkout, which shadows an installed copy), let tdyn.identify be
+# found there too. An installed tdyn has no pyproject.toml beside it, so it never looks outside.
+_CHECKOUT = _pathlib.Path(__file__).resolve().parent.parent
+if (_CHECKOUT / "pyproject.toml").is_file() and (_CHECKOUT / "identify" / "residuals.py").is_file():
+    __path__.append(str(_CHECKOUT))
+
+from tdyn import backend as backend  # noqa: E402
 from tdyn import experiment as experiment
 from tdyn import scenario as scenario
 from tdyn import study as study
