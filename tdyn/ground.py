@@ -75,16 +75,10 @@ def _bekker_pressure_ratio(ground: GroundParams, c: Contact):
     return smooth.safe_div(c.p, k), k
 
 
-def _power(x, e):
-    """x**e for x >= 0 with finite gradients in x and e at x = 0 (double where)."""
-    ok = x > 1e-30
-    return jnp.where(ok, jnp.where(ok, x, 1.0) ** e, 0.0)
-
-
 def sinkage(ground: GroundParams, c: Contact):
     """Bekker static sinkage z0 = (p / (k_c/b + k_phi))^(1/n) [m] under mean ground pressure p."""
     ratio, _ = _bekker_pressure_ratio(ground, c)
-    return _power(ratio, 1.0 / ground.n)
+    return smooth.safe_power(ratio, 1.0 / ground.n)
 
 
 def resistance(ground: GroundParams, c: Contact):
@@ -98,7 +92,7 @@ def resistance(ground: GroundParams, c: Contact):
     if ground.type == "bekker":
         ratio, k = _bekker_pressure_ratio(ground, c)
         n = ground.n
-        R = R + c.Y * k * _power(ratio, (n + 1.0) / n) / (n + 1.0)
+        R = R + c.Y * k * smooth.safe_power(ratio, (n + 1.0) / n) / (n + 1.0)
     return R
 
 

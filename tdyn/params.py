@@ -140,6 +140,10 @@ class TireParams:
     c_X: Array = leaf(0.85, 0.3, 1.5, "", "patch length / chord 2 sqrt(delta (D - delta))")
     wheel_inertia_kg_m2: Array = leaf(20.0, 0.01, 1e3, "kg m^2", "spin inertia of one wheel")
     damping_N_s_per_m: Array = leaf(2.0e4, 0.0, 1e7, "N s/m", "vertical tire damping (3D backend only)")
+    slip_stiffness_per_load: Array = leaf(3.6, 0.1, 100.0, "", "brush: tread and carcass slip stiffness / W at W_ref, k_s")
+    slip_stiffness_load_exponent: Array = leaf(0.7, 0.0, 2.0, "", "brush: C_t = k_s W_ref (W / W_ref)^n_s")
+    reference_load_N: Array = leaf(40e3, 100.0, 1e6, "N", "brush: reference wheel load W_ref", lo_open=True)
+    lateral_stiffness_ratio: Array = leaf(0.5, 0.05, 5.0, "", "brush: lateral / longitudinal tread stiffness")
 
 
 @pytree_dataclass
@@ -155,6 +159,7 @@ class GroundParams:
     k_phi_N_per_m_n2: Array = leaf(1e6, 0.0, 1e10, "N/m^(n+2)", "Bekker frictional modulus k_phi",
                                    lo_open=True, bekker=True)
     type: str = choice("hard", "bekker", doc="ground model")
+    shear: str = choice("brush", "janosi", doc="patch shear: brush tire in series with the ground, or rigid tread")
 
 
 @pytree_dataclass
@@ -290,6 +295,9 @@ CLASS_RANGES: dict[str, tuple[float, float]] = {
     "ground.c_Pa": (0.0, 5.0e3),
     "ground.phi_deg": (30.0, 42.0),
     "ground.K_m": (0.005, 0.04),
+    "tire.slip_stiffness_per_load": (2.0, 15.0),
+    "tire.slip_stiffness_load_exponent": (0.6, 1.0),
+    "tire.lateral_stiffness_ratio": (0.3, 1.5),
 }
 
 

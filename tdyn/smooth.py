@@ -51,3 +51,9 @@ def safe_div(num, den, tiny=1e-12):
     """num / den where |den| > tiny, else 0, with finite gradients on both branches."""
     ok = jnp.abs(den) > tiny
     return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
+
+
+def safe_power(x, e, tiny=1e-30):
+    """x**e for x >= 0, 0 where x <= tiny, with finite gradients in x and e there (double where)."""
+    ok = x > tiny
+    return jnp.where(ok, jnp.where(ok, x, 1.0) ** e, 0.0)

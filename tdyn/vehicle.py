@@ -20,6 +20,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from tdyn import brush
 from tdyn import driveline as dl
 from tdyn import ground as gr
 from tdyn import hydraulics
@@ -142,7 +143,10 @@ def initial_state(params: VehicleParams, inputs: Inputs, speed_mps=0.0) -> State
 
 def _tire_forces(params: VehicleParams, c: tr.Contact, omega, vxw, vyw):
     sx, sy = gr.slip(c.r_e, omega, vxw, vyw, params.sim.v_eps_mps)
-    Fx, Fy = gr.shear_force(params.ground, c, sx, sy)
+    if params.ground.shear == "brush":
+        Fx, Fy = brush.shear_force(params.tire, params.ground, c, sx, sy)
+    else:
+        Fx, Fy = gr.shear_force(params.ground, c, sx, sy)
     return sx, sy, Fx, Fy
 
 

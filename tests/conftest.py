@@ -84,10 +84,11 @@ def tmp_vehicle(tmp_path):
 
 
 def on_lete_sand(params):
-    """params on LETE sand (Wong's table; docs/model.md section 9): Bekker ground with its moduli and shear fields."""
+    """params on LETE sand (Wong's table; docs/model.md section 9): Bekker ground with its moduli and shear fields,
+    the rigid-tread Janosi-Hanamoto shear (as data/ewh35/vehicle-sand.toml)."""
     import jax.numpy as jnp
 
-    sand = dict(type="bekker", c_Pa=1.3e3, phi_deg=31.1, K_m=0.012, n=0.79, k_c_N_per_m_n1=102e3, k_phi_N_per_m_n2=5301e3)
+    sand = dict(type="bekker", shear="janosi", c_Pa=1.3e3, phi_deg=31.1, K_m=0.012, n=0.79, k_c_N_per_m_n1=102e3, k_phi_N_per_m_n2=5301e3)
     sand = {k: v if isinstance(v, str) else jnp.asarray(v) for k, v in sand.items()}
     return dataclasses.replace(params, ground=dataclasses.replace(params.ground, **sand))
 

@@ -16,7 +16,7 @@ import tdyn
 from tdyn import params as P
 from tdyn.params import ParamError
 
-STATIC = {("ground", "type"), ("driveline", "axle_diff"), ("driveline", "centre"), ("driveline", "drive")}
+STATIC = {("ground", "type"), ("ground", "shear"), ("driveline", "axle_diff"), ("driveline", "centre"), ("driveline", "drive")}
 
 
 @pytest.fixture(scope="module")

@@ -156,8 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--vehicle", default="data/ewh35/vehicle.toml", help="vehicle TOML (default data/ewh35/vehicle.toml)")
     st.add_argument("--data", default="data/paper2019", help="the published numbers (default data/paper2019)")
     st.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="override a vehicle field, e.g. --set tire.eta_r=0.23 --set ground.K_m=0.0235 "
-                         "(a parameter set that reproduces the published LoR endpoints)")
+                    help="override a vehicle field, e.g. --set ground.shear=janosi --set ground.K_m=0.015 "
+                         "(the rigid-tread Janosi-Hanamoto tire of docs/model.md section 3.2.2, for comparison)")
     st.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     st.set_defaults(func=simulation.cmd_study)
 
