@@ -1,9 +1,11 @@
-"""Driver inputs over time and the test protocols (docs/model.md section 2, 7).
+"""Driver inputs over time and the test protocols (docs/model.md section 2, 7, 11).
 
 `Inputs` holds one time step; a scenario is an `Inputs` whose leaves have a leading time axis [N],
 scanned by `simulate.rollout`. Protocols are plain functions of concrete numbers that build such
 arrays; which inputs matter depends on the drive source (speed: carrier_speed_rad_s; torque:
-motor_torque_Nm; hydrostatic: pedal, drive_enable, motor_large, bypass).
+motor_torque_Nm; hydrostatic: pedal, drive_enable, motor_large, bypass). How a run leaves rest (its
+idle phase and the ramp of its command) is `start`: the seed study's test procedure on the
+hydrostatic drive, the direct start (DIRECT_START) of its simulation on request.
 """
 
 from __future__ import annotations
@@ -16,6 +18,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from tdyn.params import pytree_dataclass
+
+# The seed study's test procedure on the hydrostatic drive (docs/model.md section 11.1): the machine
+# stands TEST_IDLE_S with the engine idling (its steering tests idle 10 s), then the driver eases the
+# walking pedal in over TEST_RAMP_S (a smoothstep). The start-up peak of the front-axle torque is the
+# vehicle's acceleration torque: on the reference vehicle about (1 + 2.5 s^2/m a_max) times the steady
+# value, so 1.25x needs a_max <= 0.1 m/s^2; this ramp gives 0.075 m/s^2 at pedal 0.4, a peak of 1.19x.
+TEST_IDLE_S = 10.0
+TEST_RAMP_S = 40.0
+# The speed and torque drives (model studies, not test runs): no idle phase, the command ramps in over [s].
+COMMAND_RAMP_S = {"straight": 2.0, "fws": 3.0, "4ws": 3.0}
+DIRECT_START = (0.0, 0.0)  # (idle_s, ramp_s) of the seed study's simulation: the command stepped at t = 0
 
 
 @pytree_dataclass
@@ -87,6 +100,8 @@ def straight(duration_s: float, dt_s: float, carrier_speed_rad_s=3.0, motor_torq
     """Straight run: steer 0; after idle_s at rest (engine idling) the speed, torque or pedal command
     ramps from 0 over ramp_s, then holds. The hydrostatic motor is held at full displacement
     (80 mL/r, as in the seed study's tests) unless motor_large = 0 lets it shift with pressure.
+    The defaults start a model study at once; a test run on the hydrostatic drive takes
+    start("straight", "hydrostatic"), the seed study's test procedure.
 
     Returns Inputs with leaves of shape [N] (N = duration_s / dt_s), steer [N, 4].
     """
@@ -95,14 +110,14 @@ def straight(duration_s: float, dt_s: float, carrier_speed_rad_s=3.0, motor_torq
     return _inputs(t.size, 0.0, carrier_speed_rad_s * r, motor_torque_Nm * r, grade_rad, pedal * r, 1.0, motor_large)
 
 
-def working_cycle(duration_s: float, dt_s: float, pedal: float = 0.4, idle_s: float = 3.0, ramp_s: float = 5.0,
-                  stop_s: float | None = None) -> Inputs:
+def working_cycle(duration_s: float, dt_s: float, pedal: float = 0.4, idle_s: float = TEST_IDLE_S,
+                  ramp_s: float = TEST_RAMP_S, stop_s: float | None = None) -> Inputs:
     """The seed study's working cycle (hydrostatic drive): start signal at t = 0 with the engine idling,
     2nd gear, motor held at full displacement (80 mL/r), the walking pedal ramping to `pedal` after an
     idle phase of idle_s over ramp_s, and the stop signal at stop_s (pump to neutral, pedal released).
 
-    idle_s = ramp_s = 0 is the direct start of the seed study's simulation (pedal stepped at the
-    start signal); an idle phase first is what its test vehicle did.
+    The defaults are the seed study's test procedure (TEST_IDLE_S, TEST_RAMP_S); idle_s = ramp_s = 0
+    (DIRECT_START) is the direct start of its simulation, the pedal stepped at the start signal.
     """
     t = times(duration_s, dt_s)
     stop_s = duration_s if stop_s is None else stop_s
@@ -178,7 +193,9 @@ def steering_cycle(dt_s: float, steer_rad, carrier_speed_rad_s=3.0, pedal=0.4, m
                    straight_s=3.0, steer_ramp_s=3.0, circle_s=20.0, stop_s=3.0, idle_s=0.0) -> Inputs:
     """The seed study's steering cycle (timeline: SteeringCycle of the phase arguments, in s) to the
     steer angles steer_rad [4] [rad]. The drive command is carrier_speed_rad_s (speed drive) or the
-    pedal with the motor held at full displacement (hydrostatic). Returns Inputs [N]."""
+    pedal with the motor held at full displacement (hydrostatic). The defaults start a model study at
+    once; a test run on the hydrostatic drive takes start("fws", "hydrostatic") as (idle_s, start_s).
+    Returns Inputs [N]."""
     c = SteeringCycle(idle_s, start_s, straight_s, steer_ramp_s, circle_s, stop_s)
     t = times(c.duration_s, dt_s)
     steer = ramp(t, c.steer_in_s, steer_ramp_s) - ramp(t, c.circle_end_s, steer_ramp_s)
@@ -198,18 +215,30 @@ HYDROSTATIC_ONLY = ("working-cycle", "heavy-load")
 START_STEADY = ("heavy-load",)
 
 
+def start(name: str, drive: str, idle_s: float | None = None, ramp_s: float | None = None) -> tuple[float, float]:
+    """(idle_s, ramp_s) [s] of protocol `name`'s start from rest on `drive`; None takes the default.
+
+    On the hydrostatic drive a run from rest models a test run: the seed study's test procedure,
+    TEST_IDLE_S at idle, then the pedal eased in over TEST_RAMP_S. The speed and torque drives (model
+    studies) have no idle phase and ramp their command in over COMMAND_RAMP_S[name] (0 for the other
+    protocols). DIRECT_START (0, 0) is the seed study's simulation.
+    """
+    default = (TEST_IDLE_S, TEST_RAMP_S) if drive == "hydrostatic" else (0.0, COMMAND_RAMP_S.get(name, 0.0))
+    return (default[0] if idle_s is None else idle_s, default[1] if ramp_s is None else ramp_s)
+
+
 def protocol(name: str, duration_s: float, dt_s: float, carrier_speed_rad_s=3.0, motor_torque_Nm=0.0,
-             pedal=0.4, grade_rad=0.0, ramp_s=None, idle_s=3.0, stop_s=None, motor_large=1.0) -> Inputs:
-    """The inputs of a named protocol (PROTOCOLS) over duration_s at time step dt_s. ramp_s None takes
-    the protocol's default (straight 2 s, working-cycle 5 s); idle_s = 0 is the direct start."""
-    if name == "straight":
-        ramp_s = 2.0 if ramp_s is None else ramp_s
-        return straight(duration_s, dt_s, carrier_speed_rad_s, motor_torque_Nm, ramp_s=min(ramp_s, duration_s),
-                        grade_rad=grade_rad, pedal=pedal, motor_large=motor_large)
-    if name == "working-cycle":
-        ramp_s = 5.0 if ramp_s is None else ramp_s
-        return working_cycle(duration_s, dt_s, pedal=pedal, idle_s=idle_s, ramp_s=ramp_s if idle_s > 0 else 0.0,
-                             stop_s=stop_s)
+             pedal=0.4, grade_rad=0.0, ramp_s=None, idle_s=None, stop_s=None, motor_large=1.0,
+             drive: str = "hydrostatic") -> Inputs:
+    """The inputs of a named protocol (PROTOCOLS but the steering cycles) over duration_s at time step
+    dt_s. idle_s and ramp_s None take the defaults of `start` on `drive` (the straight run's ramp is cut
+    to duration_s); DIRECT_START steps the command at t = 0; heavy-load has no start phase."""
     if name == "heavy-load":
         return heavy_load(duration_s, dt_s)
-    raise ValueError(f"unknown protocol {name!r}; known: {', '.join(PROTOCOLS)}")
+    if name not in ("straight", "working-cycle"):
+        raise ValueError(f"unknown protocol {name!r}; known: {', '.join(PROTOCOLS)}")
+    idle_s, ramp_s = start(name, drive, idle_s, ramp_s)
+    if name == "straight":
+        return straight(duration_s, dt_s, carrier_speed_rad_s, motor_torque_Nm, ramp_s=min(ramp_s, duration_s),
+                        grade_rad=grade_rad, pedal=pedal, motor_large=motor_large, idle_s=idle_s)
+    return working_cycle(duration_s, dt_s, pedal=pedal, idle_s=idle_s, ramp_s=ramp_s, stop_s=stop_s)

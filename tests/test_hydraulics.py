@@ -215,9 +215,11 @@ def test_refuses_hydraulic_parameters_that_chatter_or_overlap():
 
 # --- start-up, towing, stop -------------------------------------------------------------------------
 
-def test_direct_start_spikes_and_an_idle_phase_removes_the_spike(steady):
+def test_direct_start_spikes_onto_the_relief_valve_and_a_ramped_pedal_stays_below_cut_off(steady):
+    """The direct start against a 3 s idle and a 5 s pedal ramp (the seed study's test procedure, idle
+    10 s and a 40 s ramp, is tests/test_startup.py)."""
     direct = run(P, scenario.working_cycle(CYCLE_S, DT, idle_s=0.0, ramp_s=0.0))
-    idle = run(P, scenario.working_cycle(CYCLE_S, DT, idle_s=3.0))
+    idle = run(P, scenario.working_cycle(CYCLE_S, DT, idle_s=3.0, ramp_s=5.0))
     T_steady = float(steady["work"]["front_axle_torque_Nm"])
     peak_direct, peak_idle = np.max(direct["front_axle_torque_Nm"]), np.max(idle["front_axle_torque_Nm"])
     assert peak_direct > 3.0 * T_steady and peak_direct > 1.5 * peak_idle
@@ -245,7 +247,7 @@ def test_towing_bypass_lets_the_machine_roll_freely():
 
 
 def test_stop_signal_brakes_the_machine_to_rest():
-    out = run(P, scenario.working_cycle(CYCLE_S, DT, stop_s=15.0))
+    out = run(P, scenario.working_cycle(CYCLE_S, DT, idle_s=3.0, ramp_s=5.0, stop_s=15.0))
     assert np.min(out["pressure_Pa"]) < 0  # the motor pumps: hydrostatic braking
     assert abs(out["vehicle_speed_mps"][-1]) < 1e-3
 

@@ -25,6 +25,28 @@ def test_working_cycle_phases():
     assert float(direct.pedal[0]) == 0.4
 
 
+def test_start_is_the_seed_test_procedure_on_the_hydrostatic_drive_and_at_once_on_the_others():
+    assert (scenario.TEST_IDLE_S, scenario.TEST_RAMP_S) == (10.0, 40.0)
+    for name in ("straight", "working-cycle", "fws", "4ws"):
+        assert scenario.start(name, "hydrostatic") == (10.0, 40.0)
+    assert scenario.start("straight", "speed") == (0.0, 2.0) and scenario.start("fws", "torque") == (0.0, 3.0)
+    assert scenario.start("4ws", "hydrostatic", *scenario.DIRECT_START) == (0.0, 0.0)
+    assert scenario.start("straight", "hydrostatic", ramp_s=5.0) == (10.0, 5.0)
+
+
+def test_protocol_defaults_idle_then_ease_the_pedal_in_and_direct_start_steps_it():
+    dt = 0.01
+    t = scenario.times(60.0, dt)
+    for name in ("straight", "working-cycle"):
+        pedal = np.asarray(scenario.protocol(name, 60.0, dt).pedal)
+        assert np.all(pedal[t <= 10.0] == 0.0) and np.all(np.diff(pedal) >= 0) and np.all(pedal[t >= 50.0] == 0.4)
+        direct = scenario.protocol(name, 1.0, dt, idle_s=0.0, ramp_s=0.0)
+        assert np.all(np.asarray(direct.pedal) == 0.4)
+    speed = np.asarray(scenario.protocol("straight", 4.0, dt, drive="speed").carrier_speed_rad_s)
+    assert speed[0] == 0.0 and 0.0 < speed[100] < 3.0 and np.all(speed[200:] == 3.0)
+    np.testing.assert_array_equal(scenario.working_cycle(60.0, dt).pedal, scenario.protocol("working-cycle", 60.0, dt).pedal)
+
+
 def test_heavy_load_steps_grade_and_pedal():
     u = scenario.heavy_load(40.0, 0.01)
     t = np.arange(4000) * 0.01
