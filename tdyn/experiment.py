@@ -9,7 +9,8 @@ become inputs (scenario.py), which roll out on a backend (tdyn.backend) or fix a
     experiment.write("out/fws", params, run, outputs, summary, experiment.label("ewh35", params, run, model))
 
 Errors are ParamError naming the Protocol field at fault (argument "protocol", "radius_m",
-"distance_m", "steady"; by_name adds "terrain").
+"distance_m", "duration_s", "steady"; by_name adds "terrain"). A run from rest on the hydrostatic drive
+follows the seed study's test procedure unless its Protocol says otherwise (docs/model.md section 11.1).
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from tdyn.simulate import lateral_deviation
 
 TURNS = steering.MODES  # the protocols that run the steering cycle
 CONSTANT = ("straight", *TURNS)  # the protocols with a steady operating point
+DEFAULT_DURATION_S = 20.0  # a rollout's default length [s]
+SETTLE_S = 10.0  # the default rollout runs at least this long after its start phase [s]
 
 
 @dataclass(frozen=True)
@@ -37,9 +40,12 @@ class Protocol:
     carrier_speed_rad_s [rad/s], motor_torque_Nm [N m] and pedal [0..1] are the drive commands;
     grade_pct [%] the uphill grade; radius_m [m] the turn of fws / 4ws (of the reference point, or
     of the outer front wheel with convention "outer-front"); distance_m [m] (straight) a path length
-    to cover, reporting the lateral deviation over it; duration_s [s] the run (steering cycles have
-    their own); ramp_s, idle_s, stop_s [s] the ramp-in, idle phase and stop signal of scenario.protocol;
-    motor_auto lets the hydrostatic motor shift with pressure (else held at its large displacement).
+    to cover, reporting the lateral deviation over it; duration_s [s] the run (None: DEFAULT_DURATION_S,
+    at least the start phase and SETTLE_S; steering cycles have their own); idle_s, ramp_s [s] the idle
+    phase and the command's ramp-in (the start phase; None: scenario.start's defaults for the drive, on
+    the hydrostatic drive the seed study's test procedure; scenario.DIRECT_START steps the command);
+    stop_s [s] the working cycle's stop signal; motor_auto lets the hydrostatic motor shift with
+    pressure (else held at its large displacement).
     """
 
     name: str = "straight"
@@ -50,9 +56,9 @@ class Protocol:
     radius_m: float | None = None
     convention: str = "reference"
     distance_m: float | None = None
-    duration_s: float = 20.0
+    duration_s: float | None = None
     ramp_s: float | None = None
-    idle_s: float = 3.0
+    idle_s: float | None = None
     stop_s: float | None = None
     motor_auto: bool = False
 
@@ -105,17 +111,35 @@ def _check(params: VehicleParams, protocol: Protocol, backend: backends.Backend,
                          "from rest", "protocol")
 
 
+def start_phase(params: VehicleParams, protocol: Protocol) -> tuple[float, float]:
+    """(idle_s, ramp_s) [s] of the run's start from rest: the protocol's, else scenario.start's defaults on
+    the vehicle's drive ((0, 0) for heavy-load, which starts steady)."""
+    if protocol.name in scenario.START_STEADY:
+        return 0.0, 0.0
+    return scenario.start(protocol.name, params.driveline.drive, protocol.idle_s, protocol.ramp_s)
+
+
 def _duration(params: VehicleParams, protocol: Protocol, constant) -> float:
-    """The run's length [s]: protocol.duration_s, or long enough to cover distance_m at the steady speed."""
+    """The run's length [s]: protocol.duration_s; else long enough to cover distance_m at the steady speed
+    after the start phase (idle + ramp); else DEFAULT_DURATION_S, at least the start phase + SETTLE_S."""
+    start = sum(start_phase(params, protocol))
     if protocol.distance_m is None:
-        return protocol.duration_s
+        if protocol.duration_s is not None:
+            return protocol.duration_s
+        return max(DEFAULT_DURATION_S, start + SETTLE_S)
     try:
         speed = float(steady.steady_state(params, constant)[1]["vehicle_speed_mps"])
     except ValueError as err:
         raise ParamError(f"needs the steady speed: {err}", "distance_m") from None
     if not speed > 0.05:
         raise ParamError(f"cannot be covered: the commanded steady speed {speed:.3g} m/s is too low", "distance_m")
-    return 1.1 * protocol.distance_m / speed + 5.0
+    return start + 1.1 * protocol.distance_m / speed + 5.0
+
+
+def _cycle(params: VehicleParams, protocol: Protocol) -> scenario.SteeringCycle:
+    """The steering cycle's timeline of a fws / 4ws run: its start phase, the other phases the defaults."""
+    idle_s, start_s = start_phase(params, protocol)
+    return scenario.SteeringCycle(idle_s=idle_s, start_s=start_s)
 
 
 def build(params: VehicleParams, protocol: Protocol, backend: backends.Backend = backends.Planar(),
@@ -132,11 +156,16 @@ def build(params: VehicleParams, protocol: Protocol, backend: backends.Backend =
         return Run(p, steer, constant, None, 0.0)
     dt = float(params.sim.dt_s)
     if p.name in TURNS:
-        inputs = scenario.steering_cycle(dt, steer, p.carrier_speed_rad_s, p.pedal)
+        c = _cycle(params, p)
+        inputs = scenario.steering_cycle(dt, steer, p.carrier_speed_rad_s, p.pedal, idle_s=c.idle_s, start_s=c.start_s)
         return Run(p, steer, constant, inputs, inputs.grade_rad.shape[0] * dt)
     duration = _duration(params, p, constant)
+    idle_s, ramp_s = start_phase(params, p)
+    if p.name not in scenario.START_STEADY and duration <= idle_s:
+        raise ParamError(f"{duration:g} s ends in the idle phase ({idle_s:g} s at rest before the command ramps in); "
+                         "lengthen it or shorten the idle phase", "duration_s")
     inputs = scenario.protocol(p.name, duration, dt, p.carrier_speed_rad_s, p.motor_torque_Nm, p.pedal,
-                               math.atan(p.grade_pct / 100.0), p.ramp_s, p.idle_s, p.stop_s, large)
+                               math.atan(p.grade_pct / 100.0), ramp_s, idle_s, p.stop_s, large)
     return Run(p, steer, constant, inputs, duration)
 
 
@@ -172,7 +201,7 @@ def summary(params: VehicleParams, run: Run, outputs: dict, backend: backends.Ba
     the hydrostatic drive's shifts and peaks."""
     dt, n = float(params.sim.dt_s), run.n_steps
     if run.protocol.name in TURNS:
-        i = min(int(round(scenario.steering_cycle_circle_end_s() / dt)), n - 1)
+        i = min(int(round(_cycle(params, run.protocol).circle_end_s / dt)), n - 1)
         source = f"end of the circle (t = {i * dt:g} s) of the steering cycle"
     else:
         i, source = n - 1, f"end of a {run.duration_s:g} s rollout"

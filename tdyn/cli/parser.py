@@ -10,12 +10,15 @@ from tdyn.cli.arguments import count, finite, positive
 EPILOG_SIMULATE = """\
 examples:
   tdyn simulate data/ewh35/vehicle.toml --out out/straight
-      20 s straight run at 3 rad/s carrier speed (about 1.6 m/s), from rest
+      60 s straight run on the file's hydrostatic drive, pedal 0.4 (about 1.6 m/s), from rest: the seed
+      study's test procedure, 10 s at idle, then the pedal eased in over 40 s
   tdyn simulate data/ewh35/vehicle.toml --steady --set body.cog_x_m=0.84 --out out/lor37
       steady state with the CoG at x_g/L = 0.3 (LoR 3:7)
   tdyn simulate data/ewh35/vehicle.toml --drive torque --motor-torque-Nm 90 --duration-s 10 --out out/t
-  tdyn simulate data/ewh35/vehicle.toml --drive hydrostatic --protocol working-cycle --stop-s 20 \
-      --duration-s 30 --out out/cycle      the seed study's working cycle (add --direct-start for no idle)
+  tdyn simulate data/ewh35/vehicle.toml --drive hydrostatic --protocol working-cycle --stop-s 60 \
+      --duration-s 70 --out out/cycle      the seed study's working cycle as its test vehicle ran it
+  tdyn simulate data/ewh35/vehicle.toml --protocol working-cycle --direct-start --out out/direct
+      the pedal stepped at the start signal (the seed study's simulation): the start-up torque spike
   tdyn simulate data/ewh35/vehicle.toml --drive hydrostatic --protocol heavy-load --duration-s 40 --out out/heavy
       grade steps that shift the motor to 80 mL/r and, with the pedal floored, open the relief valve
   tdyn simulate data/ewh35/vehicle.toml --backend mjx --road-amplitude-m 0.02 --duration-s 10 --out out/road
@@ -115,10 +118,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="walking pedal 0..1 for the hydrostatic drive (default 0.4)")
     s.add_argument("--motor-auto", action="store_true",
                    help="straight/--steady: let the hydrostatic motor shift with pressure (default: held at 80 mL/r)")
-    s.add_argument("--idle-s", type=finite("--idle-s", 0.0, 1e4), default=3.0,
-                   help="working-cycle: engine idling with the drive engaged before the pedal ramps in [s] (default 3)")
+    s.add_argument("--idle-s", type=finite("--idle-s", 0.0, 1e4),
+                   help="at rest with the engine idling and the drive engaged before the command ramps in [s] "
+                        "(default 10 on the hydrostatic drive, the seed study's test procedure; 0 on the others)")
     s.add_argument("--direct-start", action="store_true",
-                   help="working-cycle: pedal stepped at the start signal, no idle phase (the seed study's simulation)")
+                   help="the command stepped at the start signal, no idle phase and no ramp (the seed study's "
+                        "simulation, with its start-up torque spike)")
     s.add_argument("--stop-s", type=finite("--stop-s", 0.0, 1e4),
                    help="working-cycle: time of the stop signal [s] (default: none)")
     s.add_argument("--carrier-speed-rad-s", type=finite("--carrier-speed-rad-s", 0.0, 50.0), default=3.0,
@@ -127,10 +132,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="motor shaft torque for the torque drive [N m] (default 0)")
     s.add_argument("--grade-pct", type=finite("--grade-pct", -60.0, 60.0), default=0.0,
                    help="uphill road grade [%%] (default 0)")
-    s.add_argument("--duration-s", type=positive("--duration-s"), default=20.0, help="rollout length [s] (default 20)")
+    s.add_argument("--duration-s", type=positive("--duration-s"),
+                   help="rollout length [s] (default 20, at least idle + ramp + 10; fws/4ws: the steering cycle's)")
     s.add_argument("--ramp-s", type=finite("--ramp-s", 0.0, 1e4),
-                   help="the command (speed, torque or pedal) ramps in over this time [s] "
-                        "(default 2 for straight, 5 for working-cycle)")
+                   help="the command (speed, torque or pedal) ramps in over this time, a smoothstep [s] "
+                        "(default 40 on the hydrostatic drive, the driver easing the pedal in; otherwise 2 for "
+                        "straight, 3 for fws/4ws)")
     s.add_argument("--dt-s", type=positive("--dt-s"), help="time step [s] (default: the file's sim.dt_s)")
     s.add_argument("--steady", action="store_true", help="solve the steady state instead of rolling out")
     s.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",

@@ -11,13 +11,18 @@ from tdyn.cli.arguments import CliError, model, load
 
 
 def _protocol(args):
-    """The experiment.Protocol of `tdyn simulate`'s arguments."""
-    from tdyn import experiment
+    """The experiment.Protocol of `tdyn simulate`'s arguments; --direct-start is scenario.DIRECT_START."""
+    from tdyn import experiment, scenario
 
+    idle_s, ramp_s = args.idle_s, args.ramp_s
+    if args.direct_start:
+        if idle_s is not None or ramp_s is not None:
+            raise CliError("--direct-start steps the command at the start signal (no idle phase, no ramp); "
+                           "drop --idle-s and --ramp-s")
+        idle_s, ramp_s = scenario.DIRECT_START
     return experiment.Protocol(args.protocol, args.carrier_speed_rad_s, args.motor_torque_Nm, args.pedal,
                                args.grade_pct, args.radius_m, args.radius_convention, args.distance_m,
-                               args.duration_s, args.ramp_s, 0.0 if args.direct_start else args.idle_s, args.stop_s,
-                               args.motor_auto)
+                               args.duration_s, ramp_s, idle_s, args.stop_s, args.motor_auto)
 
 
 def cmd_simulate(args) -> int:
