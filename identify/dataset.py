@@ -10,6 +10,7 @@ with the true values, for synthetic campaigns), and one [[run]] table per log:
     pedal, carrier_speed_rad_s    the drive command (hydrostatic drive / prescribed-speed drive)
     grade_pct                     road grade, uphill positive
     idle_s, ramp_s                time at idle before the command ramps in, and the ramp length
+                                  (defaults: the seed study's test procedure, scenario.TEST_IDLE_S, TEST_RAMP_S)
     straight_s, steer_ramp_s, circle_s, stop_s   the steering cycle's phases (scenario.steering_cycle)
     [[run.added_mass]]            mass_kg, x_m, y_m, h_m: weight blocks carried in this run
     [run.set]                     dotted vehicle fields that hold in this run ("driveline.gear_ratio")
@@ -32,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tdyn import steering
+from tdyn import scenario, steering
 from tdyn.params import SCHEMA, ParamError
 
 RUN_PROTOCOLS = ("straight", *steering.MODES, "steady")  # the protocol field of a [[run]]
@@ -49,8 +50,8 @@ RUN_NUMBERS = {  # field: (default, lo, hi)
     "pedal": (0.4, 0.0, 1.0),
     "carrier_speed_rad_s": (3.0, 0.0, 50.0),
     "grade_pct": (0.0, -60.0, 60.0),
-    "idle_s": (1.5, 0.0, 600.0),
-    "ramp_s": (2.5, 0.0, 60.0),
+    "idle_s": (scenario.TEST_IDLE_S, 0.0, 600.0),
+    "ramp_s": (scenario.TEST_RAMP_S, 0.0, 60.0),
     "straight_s": (1.5, 0.0, 600.0),
     "steer_ramp_s": (1.5, 0.0, 60.0),
     "circle_s": (5.0, 0.0, 3600.0),

@@ -2,10 +2,12 @@
 a documented noise model, written as a dataset folder that `tdyn fit` reads.
 
 The programme (PROGRAMME): straight without block, with the 600 kg block at the rear and at the
-front; FWS and 4WS steering cycles at 8.8, 6.6 and 4.7 m. Every run starts with an idle phase (the
-machine stands with the engine idling: the logged torque is the sensor's offset plus noise), then the
-drive command ramps in. Logs hold time_s, front_axle_torque_Nm (the strain-gauged front propeller
-shaft) and vehicle_speed_mps at the simulation grid (100 Hz by default).
+front; FWS and 4WS steering cycles at 8.8, 6.6 and 4.7 m. Every run starts as the seed study's test
+procedure (the defaults of dataset.RUN_NUMBERS: scenario.TEST_IDLE_S = 10 s, the machine standing with
+the engine idling, so the logged torque is the sensor's offset plus noise; then the pedal eased in over
+scenario.TEST_RAMP_S = 40 s, no start-up spike; docs/model.md section 11.1). Logs hold time_s,
+front_axle_torque_Nm (the strain-gauged front propeller shaft) and vehicle_speed_mps at the simulation
+grid (100 Hz by default).
 
 Noise model (NOISE.toml; every field optional, defaults in NOISE_DEFAULTS), per run r and sample k:
     measured_k = model_k + offset_r + road_k + white_k
