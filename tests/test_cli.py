@@ -90,6 +90,19 @@ def test_missing_vehicle_file_exits_2(tmp_path):
     assert "nope.toml" in line and "no such file" in line
 
 
+@pytest.mark.parametrize("extra, texts", [
+    (["--direct-start", "--idle-s", "3"], ["--direct-start", "--idle-s", "--ramp-s"]),
+    (["--duration-s", "5"], ["--duration-s", "idle phase (10 s"]),
+], ids=["direct-start-with-idle", "ends-while-idling"])
+def test_start_phase_that_cannot_run_is_refused(extra, texts, tmp_path):
+    """The hydrostatic drive's default start is the seed study's test procedure (10 s at idle)."""
+    out = tmp_path / "out"
+    line = assert_refused(*run_cli(["simulate", str(VEHICLE), "--protocol", "working-cycle", *extra, "--out", str(out)]),
+                          out)
+    for text in texts:
+        assert text in line, f"{text!r} not in {line!r}"
+
+
 @pytest.mark.parametrize(
     "setting, texts",
     [

@@ -9,6 +9,7 @@ import pytest
 
 import tdyn
 from conftest import ROOT, reference_vehicle
+import test_startup  # finding 6, a rollout rather than a steady state of the study, is tested there
 from tdyn import scenario, steering, study
 
 REF = reference_vehicle()
@@ -36,8 +37,8 @@ def front(res, label):
 def test_every_finding_has_a_test():
     findings = tomllib.loads((DATA / "findings.toml").read_text())["finding"]
     names = {f["id"].replace("-", "_") for f in findings}
-    tests = {n for n in globals() if n.startswith("test_finding_")}
-    assert {f"test_finding_{n}" for n in names} <= tests
+    tests = [n for n in (*globals(), *vars(test_startup)) if n.startswith("test_finding_")]
+    assert all(any(t.startswith(f"test_finding_{n}") for t in tests) for n in names)
 
 
 def test_finding_lor_front_rises(machine):
@@ -133,19 +134,6 @@ def test_finding_4ws_both_drive(machine):
 
 def test_finding_block_rear_raises_front(machine):
     assert front(machine, "block rear") > front(machine, "block front")
-
-
-def test_finding_startup_spike():
-    """The hydrostatic drive's direct start spikes; the idling start does not (tests/test_hydraulics.py
-    checks the pressure and relief); here the peak-to-steady ratios."""
-    p = reference_vehicle("hydrostatic")
-    dt = float(p.sim.dt_s)
-    peaks = []
-    for idle_s, ramp_s in ((0.0, 0.0), (3.0, 5.0)):
-        u = scenario.working_cycle(25.0, dt, idle_s=idle_s, ramp_s=ramp_s)
-        _, out = tdyn.rollout(p, tdyn.initial_state(p, jax.tree.map(lambda a: a[0], u)), u)
-        peaks.append(float(np.max(out["front_axle_torque_Nm"])) / float(out["front_axle_torque_Nm"][-1]))
-    assert peaks[0] > 1.5 * peaks[1]
 
 
 def test_fws_circle_outer_wheels_overrun_inner_carry(machine):
