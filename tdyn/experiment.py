@@ -161,7 +161,7 @@ def build(params: VehicleParams, protocol: Protocol, backend: backends.Backend =
         return Run(p, steer, constant, inputs, inputs.grade_rad.shape[0] * dt)
     duration = _duration(params, p, constant)
     idle_s, ramp_s = start_phase(params, p)
-    if p.name not in scenario.START_STEADY and duration <= idle_s:
+    if duration <= idle_s:
         raise ParamError(f"{duration:g} s ends in the idle phase ({idle_s:g} s at rest before the command ramps in); "
                          "lengthen it or shorten the idle phase", "duration_s")
     inputs = scenario.protocol(p.name, duration, dt, p.carrier_speed_rad_s, p.motor_torque_Nm, p.pedal,
