@@ -20,7 +20,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from tdyn import files, scenario, steady, steering, sweep
+from tdyn import files, scenario, simulate, steady, steering, sweep
 from tdyn.params import VehicleParams, set_field, stack, with_added_masses
 
 STUDIES = ("paper2019",)  # the published studies `tdyn study` reproduces
@@ -153,8 +153,9 @@ def tables(results: dict, pub: dict) -> dict[str, list[dict]]:
     return {"lor_sweep": lor, "lar_sweep": lar, "steering": steer, "block": block, "variants": variants}
 
 
+START_UP = "start-up"  # the label of the start-up rollouts in the machine's results
 NOT_EVALUATED = "not evaluated"
-ROLLOUT_ONLY = {"startup-spike": "needs a rollout: tdyn simulate --protocol working-cycle --direct-start"}
+ROLLOUT_ONLY = {"startup-spike": "the vehicle file's drive is not hydrostatic"}
 FINDINGS_COLUMNS = ("id", "finding", "model", "published", "rule", "reproduced")
 
 
@@ -210,8 +211,37 @@ def _block_finding(base: dict, pub: dict):
             bool(10.0 < rear - front < 150.0 and abs(rear / p_rear - 1) < 0.05))
 
 
+def _startup_finding(base: dict, pub: dict):
+    r = base[START_UP]
+    return (f"front-axle peak {r['direct_peak_ratio']:.2f}x steady with the direct start, "
+            f"{r['procedure_peak_ratio']:.2f}x with the test procedure (steady {r['steady_front_Nm']:.0f} N m)",
+            "a spike in the simulation (direct start), none in the idling test (no numbers)",
+            "peak over steady front-axle torque at least 2 with the direct start, at most 1.25 with the test procedure",
+            bool(r["direct_peak_ratio"] >= 2.0 and r["procedure_peak_ratio"] <= 1.25))
+
+
+def startup(params: VehicleParams) -> dict[str, float]:
+    """Peak over steady front-axle torque of the working cycle from rest on the file's (hydrostatic)
+    drive, for the seed's direct start and its test procedure (docs/model.md section 11.1): one
+    vmapped rollout of both, to 2 s past the procedure's ramp; the steady value is the direct start's
+    at the end."""
+    dt = float(params.sim.dt_s)
+    horizon = scenario.TEST_IDLE_S + scenario.TEST_RAMP_S + 2.0
+    runs = [scenario.working_cycle(horizon, dt, idle_s=0.0, ramp_s=0.0), scenario.working_cycle(horizon, dt)]
+    inputs = stack(runs)
+    s0 = simulate.initial_state(params, jax.tree.map(lambda a: a[0], runs[0]))
+    _, out = simulate.batch_rollout(params, s0, inputs, in_axes=(None, None, 0))
+    front = np.asarray(jax.device_get(out[T[0]]))
+    steady_Nm = float(front[0, -1])
+    return {"steady_front_Nm": steady_Nm, "direct_peak_ratio": float(front[0].max() / steady_Nm),
+            "procedure_peak_ratio": float(front[1].max() / steady_Nm)}
+
+
 FINDING_RULES = {"lor-front-rises": _lor_finding, "lar-drift": _lar_finding, "fws-front-dragged": _fws_finding,
-                 "4ws-both-drive": _4ws_finding, "block-rear-raises-front": _block_finding}
+                 "4ws-both-drive": _4ws_finding, "block-rear-raises-front": _block_finding,
+                 "startup-spike": _startup_finding}
+# Findings whose numbers come from rollouts of the file's own drive, absent where it has none.
+NEEDS = {"startup-spike": START_UP}
 
 
 def findings(results: dict, pub: dict, data_dir: Path) -> list[dict]:
@@ -221,8 +251,8 @@ def findings(results: dict, pub: dict, data_dir: Path) -> list[dict]:
     base = results[next(iter(VARIANTS))]
     rows = []
     for f in tomllib.loads((data_dir / "findings.toml").read_text())["finding"]:
-        rule = FINDING_RULES.get(f["id"])
-        if rule is None:
+        rule, needs = FINDING_RULES.get(f["id"]), NEEDS.get(f["id"])
+        if rule is None or (needs is not None and needs not in base):
             why = ROLLOUT_ONLY.get(f["id"], "no rule in tdyn.study.FINDING_RULES")
             rows.append(dict(zip(FINDINGS_COLUMNS, (f["id"], f["text"], "", "", "", f"{NOT_EVALUATED} ({why})"))))
             continue
@@ -355,6 +385,9 @@ def run(vehicle: VehicleParams, data_dir: Path, out: Path, progress=print) -> di
     for i, (name, (axle_diff, centre)) in enumerate(VARIANTS.items()):
         progress(f"[{i + 1}/{len(VARIANTS)}] {name} ...")
         results[name] = evaluate(variant(vehicle, axle_diff, centre))
+    if vehicle.driveline.drive == "hydrostatic":
+        progress("start-up: the working cycle from rest, direct start and test procedure ...")
+        results[next(iter(VARIANTS))][START_UP] = startup(vehicle)
     tabs = tables(results, pub)
     csv_text, md = _texts(findings(results, pub, data_dir))
     files.atomic_write_text(out / "findings.csv", csv_text)

@@ -112,6 +112,12 @@ def test_implicit_gradients_match_central_differences():
         assert fwd[i] == pytest.approx(fd, rel=1e-4), FIELDS[i]
 
 
+# The rigid-tread Janosi-Hanamoto tire (ground.shear = "janosi", the previous reference's K): the
+# lateral-offset laws below are its mechanism, which the brush tire of docs/model.md section 3.2.5
+# removes (tests/test_paper2019.py measures the shipped file); the hard point is hard for it.
+JH = dataclasses.replace(REF, ground=dataclasses.replace(REF.ground, shear="janosi", K_m=jnp.asarray(0.015)))
+
+
 # A lateral CoG offset on a straight (the seed study's LaR sweep, tests/test_paper2019.py). LaR a:b =
 # (t/2 - y_g):(t/2 + y_g), so the left wheels carry the share (1/2 + e) of each axle, e = y_g / t.
 def at_lar(params, a, axle_diff=None):
@@ -147,8 +153,8 @@ def test_lateral_offset_moves_the_split_through_the_stiffness_weighted_rolling_r
     With the total fixed by the resistances, F_f = s_f F + h(e) * const * W_f^1.5 W_r^1.5 (W_r - W_f) / sum:
     the wind-up part of the front-axle torque grows as h(e)/h(0) (x1.075 at LaR 4:6, x1.30 at 3:7),
     and vanishes for equal axle loads or a load-independent rolling radius (next test)."""
-    base = tdyn.steady_state(at_lar(REF, 5, "locked"), U)[1]
-    off = tdyn.steady_state(at_lar(REF, a, "locked"), U)[1]
+    base = tdyn.steady_state(at_lar(JH, 5, "locked"), U)[1]
+    off = tdyn.steady_state(at_lar(JH, a, "locked"), U)[1]
     s0, wind0 = stiffness_split_and_windup(base)
     s1, wind1 = stiffness_split_and_windup(off)
     assert s1 == pytest.approx(s0, rel=1e-6)  # the offset leaves the axle loads alone
@@ -164,9 +170,9 @@ def test_lateral_offset_leaves_the_split_where_there_is_no_wind_up_part(case):
     change alike. What is left is the total: thrust moves to the lightly loaded wheels, whose torque arm
     r_l = r0 - delta is longer (+1.6 % at LaR 4:6 for the locked reference axles at LoR 5:5)."""
     if case == "load-independent rolling radius":
-        p = tdyn.set_field(REF, "tire.eta_r", 1e-3)
+        p = tdyn.set_field(JH, "tire.eta_r", 1e-3)
     else:
-        p = tdyn.set_field(REF, "body.cog_x_m", 0.5 * float(REF.body.wheelbase_m))
+        p = tdyn.set_field(JH, "body.cog_x_m", 0.5 * float(JH.body.wheelbase_m))
     base = tdyn.steady_state(at_lar(p, 5, "locked"), U)[1]
     off = tdyn.steady_state(at_lar(p, 4, "locked"), U)[1]
     share = lambda o: float(o["front_axle_torque_Nm"]) / float(o["front_axle_torque_Nm"] + o["rear_axle_torque_Nm"])
@@ -183,16 +189,16 @@ def test_lateral_offset_nospin_releases_only_the_heavy_wheel_that_locking_would_
     smaller wheel overrunning). It releases one only where locking would brake it: the reference rear-left
     wheel (locked axles: T_RL < 0). The front-left wheel, as heavy but still driving when locked, stays
     locked, and so do the lightly loaded right wheels."""
-    p = at_lar(REF, 4)
+    p = at_lar(JH, 4)
     _, o = tdyn.steady_state(p, U)
-    _, o_locked = tdyn.steady_state(at_lar(REF, 4, "locked"), U)
+    _, o_locked = tdyn.steady_state(at_lar(JH, 4, "locked"), U)
     W, r_e = np.asarray(o["wheel_load_N"]), np.asarray(o["rolling_radius_m"])
     lam, T, T_locked = np.asarray(o["wheel_lock"]), np.asarray(o["wheel_torque_Nm"]), np.asarray(o_locked["wheel_torque_Nm"])
     assert W[0] > W[1] and W[2] > W[3] and r_e[0] < r_e[1] and r_e[2] < r_e[3]
     assert T_locked[2] < 0 < min(T_locked[0], T_locked[1], T_locked[3])
     assert lam[2] < 1e-3 and abs(T[2]) < 1.0
     assert min(lam[0], lam[1], lam[3]) > 0.999 and min(T[0], T[1], T[3]) > 100.0
-    # A heavily loaded wheel that still drives when locked is not released (paper-consistent parameters).
+    # A heavily loaded wheel that still drives when locked is not released (eta_r 0.23, K 0.0235 m).
     pc = tdyn.set_field(tdyn.set_field(p, "tire.eta_r", 0.23), "ground.K_m", 0.0235)
     _, o = tdyn.steady_state(pc, U)
     assert np.all(np.asarray(o["wheel_torque_Nm"]) > 100.0) and np.all(np.asarray(o["wheel_lock"]) > 0.99)
@@ -208,7 +214,7 @@ HARD = {"body.mass_kg": 15039.33751160286, "body.wheelbase_m": 2.911325190688416
 
 
 def test_steady_state_is_where_a_long_rollout_settles_where_newton_alone_stalls():
-    p = REF
+    p = JH
     for name, value in HARD.items():
         p = tdyn.set_field(p, name, value)
     _, out = tdyn.steady_state(p, scenario.constant(4.0))

@@ -33,6 +33,7 @@ def reproducing():
     for R, fws, ws4 in zip(study.RADII_M, (600.0, 100.0, -400.0), (950.0, 900.0, 850.0)):
         t[study.circle_label("fws", R)] = point(fws, 1500.0)
         t[study.circle_label("4ws", R)] = point(ws4, 1100.0)
+    t[study.START_UP] = {"steady_front_Nm": 1200.0, "direct_peak_ratio": 3.8, "procedure_peak_ratio": 1.19}
     return {MACHINE: t}
 
 
@@ -54,8 +55,15 @@ def test_one_row_per_finding_in_file_order_with_published_numbers():
 
 
 def test_every_evaluated_finding_holds_on_the_seed_numbers():
-    v = verdicts(reproducing())
-    assert v.pop("startup-spike").startswith("not evaluated (needs a rollout: tdyn simulate --protocol working-cycle --direct-start")
+    assert set(verdicts(reproducing()).values()) == {"yes"}
+
+
+def test_the_startup_finding_is_not_evaluated_without_its_rollouts():
+    """A vehicle file on the speed or torque drive has no start-up rollouts: the row says why."""
+    res = reproducing()
+    del res[MACHINE][study.START_UP]
+    v = verdicts(res)
+    assert v.pop("startup-spike") == "not evaluated (the vehicle file's drive is not hydrostatic)"
     assert set(v.values()) == {"yes"}
 
 
@@ -77,11 +85,12 @@ def doctor(label, key, value):
     ("4ws-both-drive", "4WS R 4.7 m", FRONT, 2500.0),  # a change larger than FWS's 1400 N m
     ("block-rear-raises-front", "block front", FRONT, 1345.0),  # difference under +10 N m
     ("block-rear-raises-front", "block rear", FRONT, 1450.0),  # 7 % above 1350 N m
+    ("startup-spike", study.START_UP, "direct_peak_ratio", 1.9),  # the simulation's spike too small
+    ("startup-spike", study.START_UP, "procedure_peak_ratio", 1.3),  # the test procedure spikes
 ])
 def test_a_doctored_number_breaks_exactly_its_finding(finding, label, key, value):
     v = verdicts(doctor(label, key, value))
     assert v.pop(finding) == "no"
-    v.pop("startup-spike")
     assert set(v.values()) == {"yes"}
 
 
@@ -95,7 +104,10 @@ def test_rules_read_the_machine_variant_only():
 def test_findings_csv_and_report_section_are_written(tmp_path, monkeypatch):
     """study.run with the variants' evaluation and the figures stubbed: findings.csv has the table,
     report.md opens with it, and results.json keeps its labels and the machine's variant first."""
-    monkeypatch.setattr(study, "evaluate", lambda params: reproducing()[MACHINE])
+    machine = reproducing()[MACHINE]
+    startup = machine.pop(study.START_UP)
+    monkeypatch.setattr(study, "evaluate", lambda params: dict(machine))
+    monkeypatch.setattr(study, "startup", lambda params: startup)
     monkeypatch.setattr(study, "figures", lambda results, pub, out: [])
     results = study.run(reference_vehicle(), DATA, tmp_path, progress=lambda m: None)
     assert list(results) == list(study.VARIANTS)
