@@ -21,8 +21,6 @@ import numpy as np
 from tdyn import smooth
 from tdyn.params import DrivelineParams, TireParams
 
-# Width of the smooth decision which wheel of an axle has the higher speed demand, in slip units.
-DEMAND_SLIP_WIDTH = 1e-3
 # Width of the smooth power-flow direction of the efficiencies [W]: the power a 1 bar pressure moves
 # through the pump at idle (the hydraulics' former 1 bar pressure width), under 0.2 % of the engine's
 # rated power, so every operating point that moves the machine is beyond a few widths (exact), while
@@ -79,7 +77,7 @@ def shaft_torque(driveline: DrivelineParams, T_axle, omega_axle):
     return T_axle / (driveline.axle_ratio * efficiency_factor(T_axle, omega_axle, driveline.axle_efficiency))
 
 
-def nospin_lock(sx_locked, T_locked, width_Nm):
+def nospin_lock(sx_locked, T_locked, width_Nm, width_s):
     """Lock weights [4] of no-spin axle differentials (docs/model.md section 3.4, US Army NoSPIN manuals).
 
     Per axle, the wheel with the lower speed demand (the higher slip at carrier speed: the inner wheel
@@ -87,8 +85,11 @@ def nospin_lock(sx_locked, T_locked, width_Nm):
     positive and overruns (weight -> 0, free rolling) when locking would brake it:
         s_L = S((sx_R - sx_L) / w_s)            probability that L has the higher speed demand
         lambda_L = 1 - s_L (1 - S(T_L / w_T)),  lambda_R = 1 - (1 - s_L)(1 - S(T_R / w_T)).
-    sx_locked, T_locked: slip and wheel torque [N m] of each wheel held at carrier speed, shape [4].
-    In a tie (straight running) each wheel gets half the release, so the axle carries one locked
+    sx_locked, T_locked: slip and wheel torque [N m] of each wheel held at carrier speed, shape [4];
+    width_Nm: w_T [N m] (`driveline.overrun_width_Nm`); width_s: w_s, dimensionless slip
+    (`driveline.demand_slip_width`), small against the left/right slip differences so that a dragged
+    axle releases one wheel, as the sharp rule does, not half of both.
+    In a tie (straight running) each wheel gets half the release, so the axle carries about one locked
     wheel's braking torque, as the discrete rule does. On a straight with unequal wheel loads (lateral
     CoG offset) the heavier wheel rolls on the smaller r_e, so it has the higher speed demand: it is the
     one released, and only once its locked torque turns negative (a NoSPIN on mismatched rolling radii
@@ -96,7 +97,7 @@ def nospin_lock(sx_locked, T_locked, width_Nm):
     """
     sL, sR = sx_locked[0::2], sx_locked[1::2]
     TL, TR = T_locked[0::2], T_locked[1::2]
-    s_left = smooth.sigmoid(sR - sL, DEMAND_SLIP_WIDTH)
+    s_left = smooth.sigmoid(sR - sL, width_s)
     lam_L = 1.0 - s_left * (1.0 - smooth.sigmoid(TL, width_Nm))
     lam_R = 1.0 - (1.0 - s_left) * (1.0 - smooth.sigmoid(TR, width_Nm))
     return jnp.stack([lam_L[0], lam_R[0], lam_L[1], lam_R[1]])

@@ -167,6 +167,7 @@ class DrivelineParams:
     axle_efficiency: Array = leaf(1.0, 0.5, 1.0, "", "axle efficiency eta_a")
     motor_inertia_kg_m2: Array = leaf(0.1, 0.0, 10.0, "kg m^2", "motor shaft inertia")
     overrun_width_Nm: Array = leaf(30.0, 0.1, 1e4, "N m", "smoothing of the no-spin overrun switch")
+    demand_slip_width: Array = leaf(1e-5, 1e-9, 1e-2, "", "smoothing of the no-spin higher-speed-demand decision")
     axle_diff: str = choice("nospin", "locked", "open", doc="axle differentials")
     centre: str = choice("rigid", "open", doc="coupling of the front and rear axles")
     drive: str = choice("speed", "torque", "hydrostatic", doc="drive source (vehicle.DRIVES)")

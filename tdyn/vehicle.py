@@ -178,7 +178,7 @@ def wheels(params: VehicleParams, W, vxw, vyw, q, drive_states, inputs: Inputs) 
     omega_locked = jnp.asarray(A) @ q
     sx, sy, Fx, Fy = _tire_forces(params, c, omega_locked, vxw, vyw)
     if d.axle_diff == "nospin":
-        lam = dl.nospin_lock(sx, Fx * c.r_l, d.overrun_width_Nm)
+        lam = dl.nospin_lock(sx, Fx * c.r_l, d.overrun_width_Nm, d.demand_slip_width)
         omega_free = vxw / c.r_e
         omega = lam * omega_locked + (1.0 - lam) * omega_free
         sx, sy, Fx, Fy = _tire_forces(params, c, omega, vxw, vyw)

@@ -13,6 +13,7 @@ from tdyn import driveline as dl
 
 REF = reference_vehicle()
 W_T = 30.0
+W_S = float(REF.driveline.demand_slip_width)
 
 
 @pytest.mark.parametrize("axle_diff", ["nospin", "locked", "open"])
@@ -99,7 +100,7 @@ def test_unit_efficiency_is_bit_exact():
 
 
 def test_nospin_drive_both_locked():
-    lam = dl.nospin_lock(jnp.array([0.01, 0.012, 0.02, 0.02]), jnp.array([500.0, 600.0, 800.0, 800.0]), W_T)
+    lam = dl.nospin_lock(jnp.array([0.01, 0.012, 0.02, 0.02]), jnp.array([500.0, 600.0, 800.0, 800.0]), W_T, W_S)
     np.testing.assert_allclose(lam, 1.0, atol=1e-6)
 
 
@@ -108,7 +109,7 @@ def test_nospin_turn_outer_wheel_overruns_inner_stays_locked():
     # and their locked torque would brake.
     sx = jnp.array([0.01, -0.01, 0.02, -0.005])
     T = jnp.array([800.0, -600.0, 900.0, -400.0])
-    lam = np.asarray(dl.nospin_lock(sx, T, W_T))
+    lam = np.asarray(dl.nospin_lock(sx, T, W_T, W_S))
     assert lam[0] == pytest.approx(1.0, abs=1e-6) and lam[2] == pytest.approx(1.0, abs=1e-6)
     assert lam[1] < 1e-6 and lam[3] < 1e-5
 
@@ -116,21 +117,33 @@ def test_nospin_turn_outer_wheel_overruns_inner_stays_locked():
 def test_nospin_coast_in_a_turn_inner_keeps_braking():
     sx = jnp.array([-0.005, -0.02, -0.005, -0.02])
     T = jnp.array([-300.0, -900.0, -300.0, -900.0])
-    lam = np.asarray(dl.nospin_lock(sx, T, W_T))
+    lam = np.asarray(dl.nospin_lock(sx, T, W_T, W_S))
     np.testing.assert_allclose(lam[[0, 2]], 1.0, atol=1e-6)
     np.testing.assert_allclose(lam[[1, 3]], 0.0, atol=1e-6)
 
 
 def test_nospin_tie_releases_one_wheel_worth():
     """Straight running with a dragged axle: the two half-released wheels carry one wheel's torque."""
-    lam = np.asarray(dl.nospin_lock(jnp.full(4, -0.001), jnp.full(4, -400.0), W_T))
+    lam = np.asarray(dl.nospin_lock(jnp.full(4, -0.001), jnp.full(4, -400.0), W_T, W_S))
     np.testing.assert_allclose(lam, 0.5, atol=1e-6)
 
 
 @pytest.mark.parametrize("T", [[500.0, 480.0, 0.0, 10.0], [-50.0, 20.0, -400.0, -400.0]])
 def test_check_grads_nospin(T):
-    check_grads(lambda sx, T: dl.nospin_lock(sx, T, W_T), (jnp.array([0.01, 0.0105, -0.002, 0.0]), jnp.array(T)),
+    check_grads(lambda sx, T: dl.nospin_lock(sx, T, W_T, W_S), (jnp.array([0.01, 0.0105, -0.002, 0.0]), jnp.array(T)),
                 order=1, modes=("fwd", "rev"), eps=1e-6)
+
+
+@pytest.mark.parametrize("sx", [[0.0, 0.0, 0.0, 0.0], [1.0, -1.0, -1.0, 1.0], [0.01, 0.01 + 0.5 * W_S, -0.002, -0.002 - 2 * W_S]])
+def test_nospin_gradients_finite_at_zero_and_full_slip_and_within_the_demand_width(sx):
+    """The default demand width w_s is narrow (docs/model.md section 3.4): the lock weights still have
+    finite gradients, equal to central differences on a step well inside w_s, at zero slip
+    (standstill, zero torque), full slip (|sx| = 1: sx_R - sx_L = 2e5 w_s) and inside the band."""
+    T = jnp.array([0.0, 20.0, -400.0, -380.0])
+    jac = jax.jacfwd(lambda x: dl.nospin_lock(x, T, W_T, W_S))(jnp.array(sx))
+    assert np.all(np.isfinite(np.asarray(jac)))
+    check_grads(lambda x, T: dl.nospin_lock(x, T, W_T, W_S), (jnp.array(sx), T), order=2, modes=("fwd", "rev"),
+                eps=1e-3 * W_S)
 
 
 @pytest.mark.parametrize("T,omega", [(0.0, 0.0), (0.0, 40.0), (300.0, 0.0), (-300.0, 0.2), (50.0, -3.0)])
