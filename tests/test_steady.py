@@ -10,7 +10,7 @@ from jax.flatten_util import ravel_pytree
 
 import tdyn
 from conftest import reference_vehicle
-from tdyn import scenario, steady
+from tdyn import scenario, steady, steering
 
 REF = reference_vehicle()
 U = scenario.constant(carrier_speed_rad_s=3.0)
@@ -227,3 +227,41 @@ def test_pseudo_transient_continuation_finds_the_root_newton_finds_on_the_refere
     z = jax.jit(lambda z0: steady.solve(f, z0, newton_iterations=0))(z0)
     assert float(steady.correction_size(f, z)) < 1e-9
     np.testing.assert_allclose(np.asarray(z), np.asarray(ravel_pytree(state.dyn)[0]), rtol=1e-8, atol=1e-10)
+
+
+# The no-spin's demand decision against a sharp rule (docs/model.md section 3.4). Straight runs whose rear
+# axle is dragged (CoG at 0.6 L and 0.7 L: locking would brake both rear wheels), where a lateral offset
+# y_g makes the rear wheels' slips at carrier speed differ by about 5e-5 per mm (9e-4 at the reference's
+# 19 mm, the size of the former width 1e-3), and an FWS circle, whose front axle is dragged, with the CoG
+# 0.3 m left (slips differing by ~0.14). Sharp: the same steady state with the width 1e-9.
+SHARP_DEMAND_WIDTH = 1e-9
+DEMAND_CASES = {
+    "straight, CoG 0.6 L, 19 mm left": (0.6, 0.019, (0.0, 0.0, 0.0, 0.0)),
+    "straight, CoG 0.7 L, 5 mm left": (0.7, 0.005, (0.0, 0.0, 0.0, 0.0)),
+    "FWS 8.8 m, reference CoG x, 0.3 m left": (
+        None, 0.3, tuple(steering.ackermann("fws", 8.8, float(REF.body.wheelbase_m), float(REF.body.track_m)).tolist())),
+}
+
+
+def axle_torques_and_locks(params, inputs, width):
+    _, out = tdyn.steady_state(tdyn.set_field(params, "driveline.demand_slip_width", width), inputs)
+    assert float(out["steady_converged"]) == 1.0
+    return np.array([float(out["front_axle_torque_Nm"]), float(out["rear_axle_torque_Nm"])]), np.asarray(out["wheel_lock"])
+
+
+@pytest.mark.parametrize("case", list(DEMAND_CASES))
+def test_nospin_demand_width_keeps_the_axle_torques_within_1_percent_of_a_sharp_rule(case):
+    """With the default `driveline.demand_slip_width` both axle torques are within 1 % of the sharp
+    rule's (measured: under 0.01 %), where the former width 1e-3 half-released both wheels of the
+    dragged rear axle (front +2.2 % and rear +23 % at 19 mm, +2.6 % and +9.6 % at 5 mm). The sharp
+    root is discrete: each wheel locked or released."""
+    x_ratio, y_g, steer = DEMAND_CASES[case]
+    p = tdyn.set_field(REF, "body.cog_y_m", y_g)
+    if x_ratio is not None:
+        p = tdyn.set_field(p, "body.cog_x_m", x_ratio * float(REF.body.wheelbase_m))
+    u = scenario.constant(carrier_speed_rad_s=3.0, steer_rad=steer)
+    sharp, lam = axle_torques_and_locks(p, u, SHARP_DEMAND_WIDTH)
+    assert np.all(np.minimum(lam, 1.0 - lam) < 1e-3), lam
+    assert np.any(lam < 1e-3) and np.any(sharp < 0)  # a wheel released and an axle dragged
+    smooth, _ = axle_torques_and_locks(p, u, float(REF.driveline.demand_slip_width))
+    np.testing.assert_array_less(np.abs(smooth / sharp - 1.0), 0.01)
