@@ -80,6 +80,32 @@ def test_lar_moves_the_axle_torques_when_the_tire_is_the_rigid_tread_shear():
     assert abs(front_at(p, 3) / front_at(p, 5) - 1) < 0.03
 
 
+def test_finding_fws_front_dragged(machine):
+    """Below the straight value at 8.8 m, falling as the radius shrinks, negative (dragged) at 4.7 m."""
+    f = [front(machine, study.circle_label("fws", R)) for R in study.RADII_M]  # 8.8, 6.6, 4.7 m
+    assert f[0] < front(machine, "straight")
+    assert np.all(np.diff(f) < 0)
+    assert f[-1] < 0
+
+
+def test_finding_4ws_both_drive(machine):
+    fws = [front(machine, study.circle_label("fws", R)) for R in study.RADII_M]
+    for R in study.RADII_M:
+        r = machine[study.circle_label("4ws", R)]
+        assert r["front_axle_torque_Nm"] > 0 and r["rear_axle_torque_Nm"] > 0
+    ws4 = [front(machine, study.circle_label("4ws", R)) for R in study.RADII_M]
+    assert abs(ws4[-1] - ws4[0]) < abs(fws[-1] - fws[0])
+
+
+def test_finding_block_rear_raises_front(machine):
+    """The 600 kg block at the rear raises the front-axle torque by +10 ... +150 N m over the block at
+    the front, and the block-rear value is within 5 % of the experiment's 1350 N m."""
+    rear, fr = front(machine, "block rear"), front(machine, "block front")
+    assert 10.0 < rear - fr < 150.0
+    pub = study.published(DATA)["block"]["block rear"]["front_axle_torque_Nm"]
+    assert rear == pytest.approx(pub, rel=0.05)
+
+
 def test_fws_circle_outer_wheels_overrun_inner_carry(machine):
     L, t = float(REF.body.wheelbase_m), float(REF.body.track_m)
     for R in study.RADII_M:

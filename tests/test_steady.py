@@ -236,16 +236,17 @@ def test_pseudo_transient_continuation_finds_the_root_newton_finds_on_the_refere
 
 
 # The no-spin's demand decision against a sharp rule (docs/model.md section 3.4). Straight runs whose rear
-# axle is dragged (CoG at 0.6 L and 0.7 L: locking would brake both rear wheels), where a lateral offset
+# axle is dragged (the rigid-tread tire JH with the CoG at 0.6 L and 0.7 L: locking would brake both
+# rear wheels; the shipped brush tire drags no axle on a straight inside the class ranges), where a lateral offset
 # y_g makes the rear wheels' slips at carrier speed differ by about 5e-5 per mm (9e-4 at the reference's
 # 19 mm, the size of the former width 1e-3), and an FWS circle, whose front axle is dragged, with the CoG
 # 0.3 m left (slips differing by ~0.14). Sharp: the same steady state with the width 1e-9.
 SHARP_DEMAND_WIDTH = 1e-9
 DEMAND_CASES = {
-    "straight, CoG 0.6 L, 19 mm left": (0.6, 0.019, (0.0, 0.0, 0.0, 0.0)),
-    "straight, CoG 0.7 L, 5 mm left": (0.7, 0.005, (0.0, 0.0, 0.0, 0.0)),
+    "straight, CoG 0.6 L, 19 mm left": (JH, 0.6, 0.019, (0.0, 0.0, 0.0, 0.0)),
+    "straight, CoG 0.7 L, 5 mm left": (JH, 0.7, 0.005, (0.0, 0.0, 0.0, 0.0)),
     "FWS 8.8 m, reference CoG x, 0.3 m left": (
-        None, 0.3, tuple(steering.ackermann("fws", 8.8, float(REF.body.wheelbase_m), float(REF.body.track_m)).tolist())),
+        REF, None, 0.3, tuple(steering.ackermann("fws", 8.8, float(REF.body.wheelbase_m), float(REF.body.track_m)).tolist())),
 }
 
 
@@ -261,8 +262,8 @@ def test_nospin_demand_width_keeps_the_axle_torques_within_1_percent_of_a_sharp_
     rule's (measured: under 0.01 %), where the former width 1e-3 half-released both wheels of the
     dragged rear axle (front +2.2 % and rear +23 % at 19 mm, +2.6 % and +9.6 % at 5 mm). The sharp
     root is discrete: each wheel locked or released."""
-    x_ratio, y_g, steer = DEMAND_CASES[case]
-    p = tdyn.set_field(REF, "body.cog_y_m", y_g)
+    base, x_ratio, y_g, steer = DEMAND_CASES[case]
+    p = tdyn.set_field(base, "body.cog_y_m", y_g)
     if x_ratio is not None:
         p = tdyn.set_field(p, "body.cog_x_m", x_ratio * float(REF.body.wheelbase_m))
     u = scenario.constant(carrier_speed_rad_s=3.0, steer_rad=steer)
