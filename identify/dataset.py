@@ -24,16 +24,16 @@ file, the run or column and the valid range.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
-from tdyn import steering
+from tdyn import reading, steering
 from tdyn.params import SCHEMA, ParamError
+from tdyn.reading import NotANumber, finite_float, number_text
+from tdyn.vehicle_file import check_partial
 
 RUN_PROTOCOLS = ("straight", *steering.MODES, "steady")  # the protocol field of a [[run]]
 # Channels a fit compares with the model (CSV column = model output).
@@ -114,12 +114,13 @@ def _err(where, msg):
 
 
 def _number(where, key, v, lo, hi):
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        _err(where, f"{key} must be a number, got {v!r}")
-    v = float(v)
-    if not math.isfinite(v) or not lo <= v <= hi:
-        _err(where, f"{key} = {v:g} is outside the valid range [{lo:g}, {hi:g}]")
-    return v
+    try:
+        x = finite_float(v)
+    except NotANumber as err:
+        _err(where, f"{key} = {number_text(v)} {err} (valid range [{lo:g}, {hi:g}])")
+    if not lo <= x <= hi:
+        _err(where, f"{key} = {x:g} is outside the valid range [{lo:g}, {hi:g}]")
+    return x
 
 
 def _field_spec(where, name):
@@ -153,29 +154,6 @@ def _added(where, table):
             _err(where, f"added_mass.{key} = {v:g} is outside the valid range {s.range_text()}")
         out[key] = v
     return out
-
-
-def read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
-    try:
-        with open(path, newline="") as fh:
-            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: no such file (named by dataset.toml)") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: cannot read: {err}") from None
-    if not rows:
-        _err(path, "empty file: expected a header row and data rows")
-    header = [h.strip() for h in rows[0]]
-    if len(set(header)) != len(header):
-        dup = next(h for h in header if header.count(h) > 1)
-        _err(path, f"column {dup!r} appears twice")
-    body = rows[1:]
-    if not body:
-        _err(path, "no data rows under the header")
-    for i, r in enumerate(body, start=2):
-        if len(r) != len(header):
-            _err(path, f"line {i} has {len(r)} fields, the header has {len(header)}")
-    return header, body
 
 
 def _column(path, header, body, name):
@@ -289,10 +267,8 @@ def _run(root: Path, where: str, table: dict) -> Run:
     if not isinstance(fields, dict):
         _err(where, "set must be a table of dotted vehicle fields")
     fields = {k: _field_value(f"{where} set", k, v) for k, v in fields.items()}
-    path = root / table["file"]
-    if not path.is_file():
-        _err(where, f"file = {table['file']!r}: no such file {path}")
-    header, body = read_csv(path)
+    path = reading.inside(root, table["file"], f"{where}: file", DatasetError)
+    header, body = reading.read_csv(path, f"the CSV log named by {where}", DatasetError)
     if protocol == "steady":
         points, conditions, channels = _steady(path, header, body)
         return Run(rid, path, protocol, settings, added, fields, None, channels, points, conditions)
@@ -300,27 +276,42 @@ def _run(root: Path, where: str, table: dict) -> Run:
     return Run(rid, path, protocol, settings, added, fields, t, channels)
 
 
+def _named_file(meta_path: Path, key: str, name: str, path: Path) -> Path:
+    """The file that dataset.toml names by `key` (= name), which must exist as a file."""
+    if path.is_dir():
+        _err(meta_path, f"{key} = {name!r}: {path} is a folder, not a file")
+    if not path.is_file():
+        _err(meta_path, f"{key} = {name!r}: no such file {path}")
+    return path
+
+
+def _truth(root: Path, meta_path: Path, name) -> Path | None:
+    """The truth file inside the folder (a partial vehicle TOML), read and checked field by field."""
+    if name is None:
+        return None
+    if not isinstance(name, str) or not name:
+        _err(meta_path, "truth must be the name of a TOML file in the folder")
+    path = _named_file(meta_path, "truth", name, reading.inside(root, name, f"{meta_path}: truth", DatasetError))
+    check_partial(reading.read_toml(path, "a partial vehicle TOML of the true values", DatasetError), str(path),
+                  DatasetError)
+    return path
+
+
 def load(folder: str | Path) -> Dataset:
     """Read and validate a dataset folder. Raises DatasetError (one line) on the first problem."""
     root = Path(folder)
     meta_path = root / "dataset.toml"
     if not root.is_dir():
-        _err(root, "no such dataset folder")
-    try:
-        meta = tomllib.loads(meta_path.read_text())
-    except FileNotFoundError:
-        raise DatasetError(f"{meta_path}: no such file (a dataset folder holds dataset.toml and its CSVs)") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{meta_path}: malformed TOML: {err}") from None
+        _err(root, "is not a folder (a dataset folder holds dataset.toml and its CSVs)" if root.exists()
+             else "no such dataset folder")
+    meta = reading.read_toml(meta_path, "a dataset folder holds dataset.toml and its CSVs", DatasetError)
     unknown = set(meta) - TOP_KEYS
     if unknown:
         _err(meta_path, f"unknown field {sorted(unknown)[0]!r}; known: {', '.join(sorted(TOP_KEYS))}")
     for key in ("name", "vehicle"):
-        if not isinstance(meta.get(key), str):
+        if not isinstance(meta.get(key), str) or not meta[key]:
             _err(meta_path, f"missing field {key!r} (a string)")
-    vehicle = root / meta["vehicle"]
-    if not vehicle.is_file():
-        _err(meta_path, f"vehicle = {meta['vehicle']!r}: no such file {vehicle}")
+    vehicle = _named_file(meta_path, "vehicle", meta["vehicle"], root / meta["vehicle"])
     synthetic = meta.get("synthetic", False)
     if not isinstance(synthetic, bool):
         _err(meta_path, "synthetic must be true or false")
@@ -329,9 +320,9 @@ def load(folder: str | Path) -> Dataset:
     if dt is not None:
         spec = SCHEMA["sim"]["dt_s"]
         dt = _number(meta_path, "dt_s", dt, spec.lo, spec.hi)
-    truth = root / meta["truth"] if isinstance(meta.get("truth"), str) else None
-    if truth is not None and not truth.is_file():
-        _err(meta_path, f"truth = {meta['truth']!r}: no such file {truth}")
+    truth = _truth(root, meta_path, meta.get("truth"))
+    if not isinstance(meta.get("noise", {}), dict):
+        _err(meta_path, "noise must be a table ([noise])")
     runs_raw = meta.get("run", [])
     if not isinstance(runs_raw, list) or not runs_raw:
         _err(meta_path, "no runs: add one [[run]] table per log (id, file, protocol)")
@@ -380,6 +371,16 @@ def describe(ds: Dataset, params) -> str:
     return "\n".join(lines)
 
 
+def steps(ds: Dataset, dt_s: float) -> int:
+    """The length of the simulation grid t_k = k*dt_s [s] over the longest time-series run; DatasetError
+    where a run spans fewer than two steps of it."""
+    for r in ds.runs:
+        if math.floor(r.duration_s / dt_s + 1e-9) < 1:
+            _err(r.file, f"run {r.id!r} lasts {r.duration_s:g} s, less than one step of the simulation grid "
+                         f"(dt = {dt_s:g} s); a fit needs two grid points per run")
+    return max(int(math.floor(r.duration_s / dt_s + 1e-9)) + 1 for r in ds.runs)
+
+
 def grid(ds: Dataset, dt_s: float) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
     """Resample every time-series run onto the simulation grid t_k = k*dt_s, padded to one length.
 
@@ -387,8 +388,7 @@ def grid(ds: Dataset, dt_s: float) -> tuple[np.ndarray, list[np.ndarray], list[n
     grid; masks[c] [R, N] is 1 where the run logged that channel (inside its time span), 0 in the
     padding.
     """
-    n = [int(math.floor(r.duration_s / dt_s + 1e-9)) + 1 for r in ds.runs]
-    N = max(n)
+    N = steps(ds, dt_s)
     t = np.arange(N) * dt_s
     values, masks = [], []
     for name in ds.targets:

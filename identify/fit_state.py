@@ -66,6 +66,21 @@ class FitState:
                    np.array(d["history"], float).reshape(-1, x.shape[0]), d.get("opt_state"))
 
 
+def check_shape(state: FitState, shape: tuple) -> None:
+    """ValueError unless a state read from a checkpoint fits starts of `shape` [S, K]: x [S, K] finite,
+    lam, nu, cost, done [S], S reasons, iteration >= 0 and the history [rows, S]."""
+    S = shape[0]
+    if state.x.shape != tuple(shape) or not np.all(np.isfinite(state.x)):
+        raise ValueError(f"x has shape {state.x.shape} (expected {tuple(shape)}, finite)")
+    for name in ("lam", "nu", "cost", "done"):
+        if getattr(state, name).shape != (S,):
+            raise ValueError(f"{name} has shape {getattr(state, name).shape} (expected ({S},))")
+    if len(state.reason) != S or not all(isinstance(r, str) for r in state.reason):
+        raise ValueError(f"reason must list {S} strings")
+    if state.iteration < 0 or state.history.shape[1:] != (S,):
+        raise ValueError("iteration or history out of shape")
+
+
 def start(X0: np.ndarray, lambda0: float) -> FitState:
     """A fresh state at the starts X0 [S, K]: damping lambda0, nothing evaluated yet."""
     S = X0.shape[0]

@@ -1,11 +1,13 @@
 """The fit job end to end (what `tdyn fit` runs, and the notebooks call): load and check the dataset,
-build the batched problem, optimise from one or more starts with a checkpoint per iteration,
-analyse the uncertainty at the best optimum and write everything atomically.
+build the batched problem (refusing what would not fit the memory), optimise from one or more starts
+with a checkpoint per iteration, analyse the uncertainty at the best optimum and write the output
+folder as a whole (tdyn.outputs).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import time
 from pathlib import Path
 
@@ -13,12 +15,13 @@ import numpy as np
 
 from tdyn.identify import dataset, optimize, parameters, report, residuals, uncertainty
 from tdyn import backend as tdyn_backend
-from tdyn import files
+from tdyn import files, limits, outputs
 from tdyn.identify.fit_state import FitState
 from tdyn.params import BEKKER_ONLY, load_vehicle
 from tdyn.progress import bar as progress_bar
 
 CHECKPOINT = "checkpoint.json"
+FIT_COPIES = 4  # the Jacobian on the device, on the host, in the step, and the tangent rollouts' outputs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +61,9 @@ class Progress:
 
 
 def prepare(folder, config: FitConfig):
+    """The batched problem and the starts X0 [S, K] of a fit, after every check that needs no model run:
+    the options, the dataset and vehicle, the free set, the grid and the memory (tdyn.limits)."""
+    optimize.check(config.options, config.multistart)
     ds = dataset.load(folder)
     params = load_vehicle(config.vehicle or ds.vehicle, list(config.overrides))
     dataset.check_vehicle(ds, params)
@@ -67,21 +73,56 @@ def prepare(folder, config: FitConfig):
         bekker = [f.name for f in free if f.name.split(".")[1] in BEKKER_ONLY]
         if bekker:
             raise parameters.FreeError(f"{bekker[0]}: a Bekker field, but the vehicle's ground.type is 'hard'", "free")
+    _check_memory(ds, params, free, config)
     problem = residuals.build(ds, params, free, config.offsets, config.gain, config.huber, config.dt_s, config.backend)
     X0 = problem.x0(parameters.multistart(free, params, config.multistart))
     return problem, X0
 
 
+def _check_memory(ds, params, free, config: FitConfig) -> None:
+    """Refuse a fit whose grid, inputs, Jacobians and tangent rollouts (S starts x the data x one tangent
+    per free parameter, FIT_COPIES times) would not fit the memory limit; runs shorter than two steps."""
+    if ds.runs[0].steady:
+        return
+    dt = residuals.simulation_dt(ds, params, config.dt_s)
+    N = dataset.steps(ds, dt)
+    R, C, S = len(ds.runs), len(ds.targets), config.multistart
+    K = len(free) + (R if config.offsets else 0) + int(config.gain)
+    floats = R * N * (limits.INPUT_FLOATS + 2 * C) + FIT_COPIES * S * C * R * N * (len(free) + 1 + K)
+    longest = max(ds.runs, key=lambda r: r.duration_s)
+    limits.check(floats * limits.FLOAT, f"{ds.root}: {R} runs on a {N:.3g}-step grid (dt = {dt:g} s; run "
+                                        f"{longest.id!r} lasts {longest.duration_s:g} s), {S} start(s),")
+
+
+def _checkpoint_into(out: Path, work: Path) -> None:
+    """Resuming into a fresh working folder: start from the finished fit's checkpoint in out, if any."""
+    if not (work / CHECKPOINT).exists() and (out / CHECKPOINT).is_file():
+        shutil.copyfile(out / CHECKPOINT, work / CHECKPOINT)
+
+
 def fit(folder, out, config: FitConfig = FitConfig(), resume: bool = False, progress: bool = True,
-        prepared=None) -> dict:
-    """Fit a dataset folder and write fit.json, fitted_vehicle.toml, traces.npz and plots to out.
-    `prepared`: the (problem, X0) of prepare(folder, config), when the caller already built it."""
+        prepared=None, announce=None) -> dict:
+    """Fit a dataset folder and write fit.json, fitted_vehicle.toml, traces.npz, plots and the checkpoint
+    to out, as a whole (tdyn.outputs: built in .OUT.partial beside it, which a killed fit leaves for
+    resume=True to continue in). `prepared`: the (problem, X0) of prepare(folder, config), when the
+    caller already built it; `announce(problem, X0)`: called once the folder is locked, before the
+    first iteration."""
     t0 = time.perf_counter()
     out = Path(out)
     problem, X0 = prepared or prepare(folder, config)
+    with outputs.staged(out, "fit", resume=resume, resumable=True) as work:
+        if resume:
+            _checkpoint_into(out, work)
+        if announce is not None:
+            announce(problem, X0)
+        return _run(problem, X0, config, work, resume, progress, t0)
+
+
+def _run(problem, X0, config: FitConfig, work: Path, resume: bool, progress: bool, t0: float) -> dict:
+    """The fit itself: optimise with a checkpoint per iteration, analyse the best optimum, write the files."""
     bar = Progress(config.options.max_iterations) if progress else None
     try:
-        state, r, J, y = optimize.run(problem, X0, config.options, out / CHECKPOINT, resume, bar)
+        state, r, J, y = optimize.run(problem, X0, config.options, work / CHECKPOINT, resume, bar)
     finally:
         if bar is not None:
             bar.close()
@@ -92,13 +133,13 @@ def fit(folder, out, config: FitConfig = FitConfig(), resume: bool = False, prog
     analysis = uncertainty.analyse(problem, state.x[best], r[best], J[best])
     estimates = {f.name: float(v) for f, v in zip(problem.static.free, analysis["theta"])}
     vehicle_path = Path(config.vehicle or problem.dataset.vehicle)
-    files.atomic_write_text(out / "fitted_vehicle.toml", report.fitted_vehicle_toml(vehicle_path, estimates))
+    files.atomic_write_text(work / "fitted_vehicle.toml", report.fitted_vehicle_toml(vehicle_path, estimates))
     tr = report.traces(problem, y[best], state.x[best])
-    report.write_traces(out / "traces.npz", tr)
+    report.write_traces(work / "traces.npz", tr)
     result = report.fit_json(problem, state, best, analysis, config.options,
                              np.asarray(parameters.to_theta(problem.static.free, X0[:, :P])), same,
                              time.perf_counter() - t0, "fitted_vehicle.toml", theta)
     result["residual_rms_Nm"] = report.residual_rms(tr)
-    files.write_json(out / "fit.json", result)
-    report.plots(out, result, tr)
+    files.write_json(work / "fit.json", result)
+    report.plots(work, result, tr)
     return result

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import time
 from pathlib import Path
 from typing import Callable
@@ -21,7 +20,7 @@ from typing import Callable
 import jax
 import numpy as np
 
-from tdyn import files
+from tdyn import files, reading
 from tdyn.identify import fit_state, lm, optax_fit
 from tdyn.identify.fit_state import FitState
 from tdyn.identify.residuals import Problem, evaluate
@@ -68,21 +67,39 @@ def fingerprint(problem: Problem, options: Options, X0: np.ndarray) -> str:
     return h.hexdigest()[:16]
 
 
-def _check(options: Options, X0: np.ndarray) -> None:
+def check(options: Options, starts: int) -> None:
+    """Refuse options that cannot run (ParamError naming the argument): an unknown optimiser, fewer than
+    one start or iteration, several starts for a one-start optimiser."""
     if options.optimizer not in OPTIMIZERS:
         raise ParamError(f"{options.optimizer!r} is not one of {', '.join(OPTIMIZERS)}", "optimizer")
-    if options.optimizer in ONE_START and X0.shape[0] != 1:
+    if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
+        raise ParamError(f"must be an integer >= 1, got {starts!r}", "multistart")
+    n = options.max_iterations
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ParamError(f"must be an integer >= 1, got {n!r}", "max_iterations")
+    if options.optimizer in ONE_START and starts != 1:
         raise ParamError(f"{options.optimizer} runs one start; lm runs several (multistart)", "optimizer")
 
 
-def _resume(checkpoint: Path | None, key: str) -> FitState:
+def _resume(checkpoint: Path | None, key: str, X0: np.ndarray) -> FitState:
+    """The state of a checkpoint of this fit (fingerprint `key`, starts X0); ResumeError (one line) for
+    a missing, damaged or foreign checkpoint."""
     if checkpoint is None or not checkpoint.is_file():
         raise ResumeError(f"found no checkpoint at {checkpoint}; run the fit afresh first", "resume")
-    saved = json.loads(checkpoint.read_text())
-    if saved.get("fingerprint") != key:
+    try:
+        saved = reading.read_json(checkpoint, "a checkpoint written by tdyn fit", ResumeError)
+    except ResumeError as err:
+        raise ResumeError(f"{err.detail}; start the fit afresh (without --resume)", "resume") from None
+    if not isinstance(saved, dict) or saved.get("fingerprint") != key:
         raise ResumeError(f"found {checkpoint} of a different fit (dataset, vehicle, free set or options "
                           "changed); start the fit afresh", "resume")
-    return FitState.from_json(saved)
+    try:
+        state = FitState.from_json(saved)
+        fit_state.check_shape(state, X0.shape)
+    except (KeyError, TypeError, ValueError, IndexError) as err:
+        raise ResumeError(f"{checkpoint}: is damaged ({type(err).__name__}: {str(err)[:120]}); start the fit "
+                          "afresh", "resume") from None
+    return state
 
 
 def run(problem: Problem, X0: np.ndarray, options: Options, checkpoint: Path | None = None, resume: bool = False,
@@ -91,10 +108,10 @@ def run(problem: Problem, X0: np.ndarray, options: Options, checkpoint: Path | N
     state to `checkpoint` after every iteration (and resuming from it when asked) and calling
     on_iteration(state, seconds) after each. Returns (state, r, J, y) at the final points of every
     start (y: the model channels, as residuals.evaluate gives them)."""
-    _check(options, X0)
+    check(options, X0.shape[0])
     key = fingerprint(problem, options, X0)
     if resume:
-        state = _resume(checkpoint, key)
+        state = _resume(checkpoint, key, X0)
     else:
         state = fit_state.start(X0, options.lambda0)
         if checkpoint is not None:

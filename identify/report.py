@@ -10,14 +10,15 @@ keyed by the dotted field names. traces.npz holds the measured and fitted channe
 from __future__ import annotations
 
 import io
-import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
 
-from tdyn import files
-from tdyn.params import dumps_toml, read_toml
+from tdyn import files, outputs
+from tdyn.identify import fit_file
+from tdyn.params import ParamError, dumps_toml, read_toml
 
 
 def _f(v):
@@ -163,10 +164,25 @@ def write_traces(path: Path, tr: dict) -> None:
 
 def load(folder) -> tuple[dict, dict | None]:
     """What a fit wrote to `folder`: fit.json as a dict, and traces.npz as a mapping of arrays (None
-    when the folder has no traces.npz). Raises FileNotFoundError without fit.json."""
+    when the folder has no traces.npz). ParamError (one line) where the folder or fit.json is missing,
+    or either file is damaged or not of tdyn fit (identify.fit_file)."""
     folder = Path(folder)
-    fit = json.loads((folder / "fit.json").read_text())
-    return fit, dict(np.load(folder / "traces.npz")) if (folder / "traces.npz").is_file() else None
+    if not (folder / "fit.json").exists():
+        raise ParamError(f"{folder}: no fit.json (run tdyn fit ... --out {folder} first)")
+    fit = fit_file.read_fit(folder / "fit.json")
+    traces = folder / "traces.npz"
+    return fit, fit_file.read_traces(traces) if traces.exists() else None
+
+
+def redraw(folder, fit: dict, tr: dict) -> None:
+    """Redraw the plots of a fit's folder as a whole (tdyn.outputs): its files are copied into a working
+    folder beside it, the plots drawn there, and the copy renamed into place."""
+    folder = Path(folder)
+    with outputs.staged(folder, "fit") as work:
+        for p in folder.iterdir():
+            if p.is_file() and not p.name.startswith("."):
+                shutil.copy2(p, work / p.name)
+        plots(work, fit, tr)
 
 
 def summary_table(fit: dict) -> str:

@@ -137,6 +137,11 @@ def _entries(ds: Dataset, params: VehicleParams):
     return out
 
 
+def simulation_dt(ds: Dataset, params: VehicleParams, dt_s: float | None = None) -> float:
+    """The fit's simulation grid [s]: dt_s, else the dataset's dt_s, else the vehicle's sim.dt_s."""
+    return float(dt_s or ds.dt_s or params.sim.dt_s)
+
+
 def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True, gain: bool = False,
           huber: float | None = None, dt_s: float | None = None,
           backend: tdyn_backend.Backend = tdyn_backend.Planar()) -> Problem:
@@ -153,7 +158,7 @@ def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True,
     if steady_kind:
         params = dataclasses.replace(params, driveline=dataclasses.replace(params.driveline, drive="speed"))
         offsets = False
-    dt = float(dt_s or ds.dt_s or params.sim.dt_s)
+    dt = simulation_dt(ds, params, dt_s)
     params = set_field(params, "sim.dt_s", dt)
     M = max(1, max(len(e[2]) for e in entries))
     R = len(entries)

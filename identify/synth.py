@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
-import tomllib
 from pathlib import Path
 
 import jax
@@ -31,9 +29,10 @@ import numpy as np
 
 from tdyn.identify import residuals
 from tdyn.identify.dataset import RUN_NUMBERS, Run
-from tdyn import files, simulate, steering
+from tdyn import files, outputs, reading, simulate, steering
 from tdyn.params import ParamError, added_masses, apply_overrides, from_dict, read_toml, stack, with_added_masses
 from tdyn.vehicle import initial_state
+from tdyn.vehicle_file import check_partial
 
 BLOCK = {"mass_kg": 600.0, "y_m": 0.0, "h_m": 1.2}
 BLOCK_X_M = {"rear": 2.6, "front": 0.2}
@@ -59,23 +58,21 @@ def read_noise(noise: str | None) -> dict:
     model = dict(NOISE_DEFAULTS)
     if noise is None:
         return model
-    try:
-        raw = tomllib.loads(Path(noise).read_text())
-    except FileNotFoundError:
-        raise SynthError(f"{noise}: no such file (a NOISE.toml, or none for noise-free logs)", "noise") from None
-    except tomllib.TOMLDecodeError as err:
-        raise SynthError(f"{noise}: malformed TOML: {err}") from None
+    if not Path(noise).exists():
+        raise SynthError(f"{noise}: no such file (a NOISE.toml, or none for noise-free logs)", "noise")
+    raw = reading.read_toml(noise, "a NOISE.toml, or none for noise-free logs", SynthError)
     for key, v in raw.items():
         if key not in NOISE_DEFAULTS:
             raise SynthError(f"{noise}: unknown noise field {key!r}; known: {', '.join(NOISE_DEFAULTS)}")
         if key == "road_band_Hz":
             if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v)
                     and 0 < v[0] < v[1] < RATE_HZ / 2):
-                raise SynthError(f"{noise}: road_band_Hz must be [lo, hi] with 0 < lo < hi < {RATE_HZ / 2:g} Hz, got {v!r}")
+                raise SynthError(f"{noise}: road_band_Hz must be [lo, hi] with 0 < lo < hi < {RATE_HZ / 2:g} Hz, "
+                                 f"got {reading.number_text(v)}")
             model[key] = [float(x) for x in v]
         else:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1e4:
-                raise SynthError(f"{noise}: {key} = {v!r} is outside the valid range [0, 10000] N m")
+                raise SynthError(f"{noise}: {key} = {reading.number_text(v)} is outside the valid range [0, 10000] N m")
             model[key] = float(v)
     return model
 
@@ -84,8 +81,9 @@ def truth_vehicle(vehicle: Path, truth: Path, overrides=()):
     """The vehicle file with the truth file's fields laid over it (a partial vehicle TOML)."""
     raw = read_toml(vehicle)
     t = read_toml(truth)
+    check_partial(t, str(truth))
     for section, table in t.items():
-        if not isinstance(table, dict) or section not in raw:
+        if not isinstance(raw.get(section), dict):
             raise ParamError(f"{truth}: [{section}] is not a section of the vehicle file {vehicle}")
         for key, value in table.items():
             raw[section][key] = value
@@ -151,8 +149,10 @@ def _dataset_toml(name, vehicle_rel, provenance, sigma, dt, noise, tables, runs)
 def synthesize(vehicle: Path, truth: Path, noise: dict, seed: int, out: Path, programme=PROGRAMME,
                rate_hz: float = RATE_HZ, overrides=(), name: str | None = None, command: str = "",
                noise_file: Path | None = None) -> Path:
-    """Write a synthetic dataset folder at `out` (atomically: built beside it, then renamed). The
-    truth file (and the noise file, when given) are copied into it as truth.toml and noise.toml."""
+    """Write a synthetic dataset folder at `out` (as a whole: built beside it, then renamed; tdyn.outputs,
+    which checks the folder first). The truth file (and the noise file, when given) are copied into it
+    as truth.toml and noise.toml."""
+    outputs.check(out, "synth")
     dt = 1.0 / rate_hz
     params = truth_vehicle(vehicle, truth, [*overrides, ("sim.dt_s", dt)])
     tables = [dict(t) for t in programme]
@@ -163,35 +163,23 @@ def synthesize(vehicle: Path, truth: Path, noise: dict, seed: int, out: Path, pr
     rng = np.random.Generator(np.random.PCG64(seed))
     v_max = max(float(np.max(np.abs(c["vehicle_speed_mps"]))) for _, c in logs) or 1.0
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
-    try:
+    with outputs.staged(out, "synth") as work:
         for t, (time_s, ch) in zip(tables, logs):
             n = time_s.size
             road = _band_noise(rng, n, noise["road_band_Hz"], rate_hz) * np.abs(ch["vehicle_speed_mps"]) / v_max
             torque = (ch["front_axle_torque_Nm"] + rng.normal(0.0, 1.0) * noise["offset_Nm"]
                       + noise["road_Nm"] * road + noise["white_Nm"] * rng.standard_normal(n))
-            files.write_timeseries_csv(tmp / f"{t['id']}.csv", time_s,
+            files.write_timeseries_csv(work / f"{t['id']}.csv", time_s,
                                        {"front_axle_torque_Nm": torque, "vehicle_speed_mps": ch["vehicle_speed_mps"]})
-        shutil.copyfile(truth, tmp / "truth.toml")
+        shutil.copyfile(truth, work / "truth.toml")
         if noise_file is not None:
-            shutil.copyfile(noise_file, tmp / "noise.toml")
+            shutil.copyfile(noise_file, work / "noise.toml")
         sigma = noise["white_Nm"] if noise["white_Nm"] > 0 else 10.0
         noisy = any(noise[k] > 0 for k in ("white_Nm", "offset_Nm", "road_Nm"))
         provenance = (f"SYNTHETIC: simulated by tdyn synth{' (' + command + ')' if command else ''} from the vehicle "
                       f"{Path(vehicle).name} with the true values of truth.toml, seed {seed}, "
                       + ("noise model in [noise] (identify/synth.py documents it)." if noisy else "no noise."))
         vehicle_rel = os.path.relpath(Path(vehicle).resolve(), out.resolve())
-        files.atomic_write_text(tmp / "dataset.toml", _dataset_toml(
+        files.atomic_write_text(work / "dataset.toml", _dataset_toml(
             name or out.name, vehicle_rel, provenance, sigma, dt, noise, tables, runs))
-        if out.exists():
-            old = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old."))
-            os.replace(out, old / out.name)
-            os.replace(tmp, out)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out

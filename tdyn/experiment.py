@@ -9,7 +9,8 @@ become inputs (scenario.py), which roll out on a backend (tdyn.backend) or fix a
     experiment.write("out/fws", params, run, outputs, summary, experiment.label("ewh35", params, run, model))
 
 Errors are ParamError naming the Protocol field at fault (argument "protocol", "radius_m",
-"distance_m", "steady"; by_name adds "terrain").
+"distance_m", "duration_s", "steady"; by_name adds "terrain"); a rollout shorter than two steps, or
+one that would not fit the memory limit (tdyn.limits), is refused before its inputs are made.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import jax
 import numpy as np
 
 from tdyn import backend as backends
-from tdyn import files, hydraulics, plots, scenario, steady, steering
+from tdyn import files, hydraulics, limits, plots, scenario, steady, steering
 from tdyn.params import ParamError, VehicleParams
 from tdyn.simulate import lateral_deviation
 
@@ -135,6 +136,8 @@ def build(params: VehicleParams, protocol: Protocol, backend: backends.Backend =
         inputs = scenario.steering_cycle(dt, steer, p.carrier_speed_rad_s, p.pedal)
         return Run(p, steer, constant, inputs, inputs.grade_rad.shape[0] * dt)
     duration = _duration(params, p, constant)
+    argument = "duration_s" if p.distance_m is None else "distance_m"
+    limits.check_steps(duration, dt, limits.ROLLOUT_BYTES_PER_STEP, argument)
     inputs = scenario.protocol(p.name, duration, dt, p.carrier_speed_rad_s, p.motor_torque_Nm, p.pedal,
                                math.atan(p.grade_pct / 100.0), p.ramp_s, p.idle_s, p.stop_s, large)
     return Run(p, steer, constant, inputs, duration)

@@ -14,13 +14,13 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-import tomllib
+import re
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from tdyn import files, scenario, steady, steering, sweep
+from tdyn import files, reading, scenario, steady, steering, sweep
 from tdyn.params import VehicleParams, set_field, stack, with_added_masses
 
 STUDIES = ("paper2019",)  # the published studies `tdyn study` reproduces
@@ -38,6 +38,9 @@ VARIANTS = {
     "no-spin axles, open centre differential": ("nospin", "open"),
 }
 T = ("front_axle_torque_Nm", "rear_axle_torque_Nm")
+# The published points and columns the study compares with: {run id: (point labels, target columns)};
+# the LoR sweep's points are labelled "LoR a:b".
+REQUIRED = {"lor-sweep": ((), T), "block": (tuple(BLOCK), (T[0],))}
 
 
 def variant(params: VehicleParams, axle_diff: str, centre: str) -> VehicleParams:
@@ -46,14 +49,38 @@ def variant(params: VehicleParams, axle_diff: str, centre: str) -> VehicleParams
 
 
 def published(data_dir: Path) -> dict[str, dict[str, dict]]:
-    """The published steady targets of data/paper2019: {run id: {point label: row}}."""
-    meta = tomllib.loads((data_dir / "dataset.toml").read_text())
-    out = {}
-    for run in meta["run"]:
-        with open(data_dir / run["file"], newline="") as fh:
-            rows = [{k: (v if k == "point" else float(v)) for k, v in row.items()} for row in csv.DictReader(fh)]
-        out[run["id"]] = {row["point"]: row for row in rows}
-    return out
+    """The published steady targets of data_dir (data/paper2019): {run id: {point label: row}}, each row
+    the point's condition and target columns. DatasetError (one line) where data_dir is not a valid
+    dataset (tdyn.identify.dataset) or lacks a point or column the study compares with (REQUIRED)."""
+    from tdyn.identify.dataset import DatasetError, load
+
+    ds = load(data_dir)
+    runs = {r.id: r for r in ds.runs}
+    for rid, (points, columns) in REQUIRED.items():
+        run = runs.get(rid)
+        if run is None or not run.steady:
+            raise DatasetError(f"{data_dir / 'dataset.toml'}: the study needs a steady run with id {rid!r}")
+        missing = [c for c in columns if c not in run.channels] + [p for p in points if p not in run.points]
+        missing += [p for p in run.points if rid == "lor-sweep" and not re.fullmatch(r"LoR \d:\d", p)]
+        if missing:
+            raise DatasetError(f"{run.file}: the study needs the points {', '.join(points) or 'LoR a:b'} and the "
+                               f"columns {', '.join(columns)}; {missing[0]!r} is missing or misnamed")
+    return {r.id: {label: {"point": label, **{k: float(v[i]) for k, v in (r.conditions | r.channels).items()}}
+                   for i, label in enumerate(r.points)} for r in ds.runs}
+
+
+def finding_list(data_dir: Path) -> list[dict]:
+    """The findings of data_dir/findings.toml ([[finding]] tables with id and text); DatasetError (one
+    line) where the file is missing or not of that shape."""
+    from tdyn.identify.dataset import DatasetError
+
+    path = data_dir / "findings.toml"
+    raw = reading.read_toml(path, "the study's findings", DatasetError)
+    items = raw.get("finding")
+    if not isinstance(items, list) or not items or not all(
+            isinstance(f, dict) and isinstance(f.get("id"), str) and isinstance(f.get("text"), str) for f in items):
+        raise DatasetError(f"{path}: expected [[finding]] tables, each with an id and a text (strings)")
+    return items
 
 
 def lor_label(a):
@@ -220,7 +247,7 @@ def findings(results: dict, pub: dict, data_dir: Path) -> list[dict]:
     Model and published numbers are front/rear propeller-shaft torques [N m] and drifts [m per 100 m]."""
     base = results[next(iter(VARIANTS))]
     rows = []
-    for f in tomllib.loads((data_dir / "findings.toml").read_text())["finding"]:
+    for f in finding_list(data_dir):
         rule = FINDING_RULES.get(f["id"])
         if rule is None:
             why = ROLLOUT_ONLY.get(f["id"], "no rule in tdyn.study.FINDING_RULES")

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -29,17 +28,17 @@ from tdyn.params import (
     Spec,
     VehicleParams,
 )
+from tdyn import reading
+from tdyn.reading import NotANumber, finite_float, loads_toml, number_text
 
 
 def _number(where: str, name: str, value: Any, valid: str = "") -> float:
     """A TOML value as a finite float, or a ParamError naming the field and its valid range."""
     valid = f" (valid range {valid})" if valid else ""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParamError(f"{where}: {name} = {value!r} is not a number{valid}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ParamError(f"{where}: {name} = {value!r} is not finite{valid}")
-    return v
+    try:
+        return finite_float(value)
+    except NotANumber as err:
+        raise ParamError(f"{where}: {name} = {number_text(value)} {err}{valid}") from None
 
 
 def _check_table(where: str, prefix: str, table: dict, specs: dict[str, Spec], choices: dict) -> dict:
@@ -155,6 +154,34 @@ def validate(raw: dict, where: str = "<vehicle>") -> dict[str, dict]:
     return out
 
 
+def check_partial(raw: dict, where: str, error=ParamError) -> None:
+    """A partial vehicle mapping (a truth file): known sections and fields, each value a finite number
+    in its field's range or one of its choices; the relations between fields are checked once it is
+    laid over a whole vehicle."""
+    for section, table in raw.items():
+        if section not in SECTIONS:
+            raise error(f"{where}: unknown section [{section}]; known sections: {', '.join(SECTIONS)}")
+        if not isinstance(table, dict):
+            raise error(f"{where}: [{section}] must be a table, not {section} = {number_text(table)}")
+        specs, choices = SCHEMA[section], _static_choices(section)
+        for key, value in table.items():
+            name = f"{section}.{key}"
+            if key in choices:
+                if value not in choices[key]:
+                    raise error(f"{where}: {name} = {number_text(value)} is not one of {', '.join(map(repr, choices[key]))}")
+            elif key not in specs:
+                raise error(f"{where}: unknown field {name}; known fields of [{section}]: "
+                            f"{', '.join(sorted([*specs, *choices]))}")
+            else:
+                try:
+                    v = finite_float(value)
+                except NotANumber as err:
+                    raise error(f"{where}: {name} = {number_text(value)} {err} (valid range "
+                                f"{specs[key].range_text()})") from None
+                if not specs[key].contains(v):
+                    raise error(f"{where}: {name} = {v:g} is outside the valid range {specs[key].range_text()}")
+
+
 def _arr(v) -> Array:
     return jnp.asarray(v, dtype=jnp.result_type(float))
 
@@ -174,16 +201,19 @@ def from_dict(raw: dict, where: str = "<vehicle>") -> VehicleParams:
 
 
 def parse_override(text: str) -> tuple[str, Any]:
-    """Parse one `--set section.field=value` override; the value is read as a TOML value."""
+    """Parse one `--set section.field=value` override; the value is read as a TOML value (a string
+    where it is not one)."""
     if "=" not in text:
         raise ParamError(f"{text!r}: expected section.field=value, e.g. body.cog_x_m=1.2", argument="overrides")
     name, value = text.split("=", 1)
-    name = name.strip()
+    name, value = name.strip(), value.strip()
     try:
-        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        parsed = value.strip()
-    return name, parsed
+        parsed = loads_toml(f"v = {value}", "--set")
+    except ParamError:
+        return name, value
+    if set(parsed) != {"v"}:
+        raise ParamError(f"{name}={value!r}: expected one value", argument="overrides")
+    return name, parsed["v"]
 
 
 def apply_overrides(raw: dict, overrides: list[tuple[str, Any]]) -> dict:
@@ -202,17 +232,9 @@ def apply_overrides(raw: dict, overrides: list[tuple[str, Any]]) -> dict:
 
 
 def read_toml(path: str | Path) -> dict:
-    """The raw mapping of a TOML file; a one-line ParamError where it is missing or malformed."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ParamError(f"{path}: no such file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ParamError(f"{path}: malformed TOML: {err}") from None
-    except OSError as err:
-        raise ParamError(f"{path}: cannot read: {err.strerror}") from None
+    """The raw mapping of a TOML file; a one-line ParamError where it is missing, not a readable text
+    file or malformed (tdyn.reading)."""
+    return reading.read_toml(path, "a TOML file")
 
 
 def load_vehicle(path: str | Path, overrides: list[tuple[str, Any]] = ()) -> VehicleParams:

@@ -107,7 +107,7 @@ def test_noisy_fit_brackets_the_truth_and_a_killed_fit_resumes_to_it(tmp_path):
 
     cmd, env = _fit_cmd(noisy, tmp_path / "killed")
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    ckpt = tmp_path / "killed" / "checkpoint.json"
+    ckpt = tmp_path / ".killed.partial" / "checkpoint.json"  # the working folder (tdyn.outputs)
     deadline = time.time() + 300
     while time.time() < deadline:
         try:
@@ -119,10 +119,11 @@ def test_noisy_fit_brackets_the_truth_and_a_killed_fit_resumes_to_it(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     killed_at = json.loads(ckpt.read_text())["iteration"]
-    assert killed_at < whole["iterations"] and not (tmp_path / "killed" / "fit.json").exists()
+    assert killed_at < whole["iterations"] and not (tmp_path / "killed").exists()  # whole or absent
     cmd, env = _fit_cmd(noisy, tmp_path / "killed", "--resume")
     subprocess.run(cmd, env=env, check=True, capture_output=True)
     resumed = json.loads((tmp_path / "killed" / "fit.json").read_text())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["killed", "noisy", "truth-in.toml", "whole"]  # no temporaries
     assert resumed["iterations"] == whole["iterations"]
     for name in FREE:
         assert resumed["parameters"][name]["estimate"] == whole["parameters"][name]["estimate"]

@@ -4,7 +4,10 @@ Thin by design: every workflow is a library function that notebooks call too (td
 tdyn.study, tdyn.sweep, tdyn.identify); the subcommands only turn arguments into those calls
 (`simulation`, `identification`; the declarations are in `parser`). The library speaks in fields and
 argument names; `main` turns a library error about an argument into a line naming its flag. Every
-error is one line on stderr, exit status 2, and nothing is written. Global JAX configuration (float64,
+refusal (a bad argument or input file, an output folder that cannot be written, a job too large for
+the memory) is one line on stderr, exit status 2, and nothing is written; the output folder is
+checked before anything is computed (tdyn.outputs). A failure that is tdyn's own is one line too,
+exit status 3 (TDYN_TRACEBACK=1 shows its traceback). Global JAX configuration (float64,
 the compile cache, and for `fit` and `sweep` the CPU cores as devices) is set here, at the entry point.
 """
 
@@ -14,6 +17,7 @@ import os
 import sys
 from pathlib import Path
 
+from tdyn import limits
 from tdyn.cli.arguments import CliError
 from tdyn.cli.parser import build_parser
 from tdyn.params import ParamError
@@ -43,7 +47,34 @@ def _cpu_devices() -> None:
         pass
 
 
+# The commands that write a new --out folder (tdyn.outputs.OUTPUT_FILES); `report` redraws a fit's
+# folder once its fit.json has been read.
+WRITES = ("simulate", "sweep", "study", "fit", "synth")
+INTERNAL_ERROR = 3  # exit status of a failure that is tdyn's, not the input's
+
+
+def _refusal(err: Exception) -> str:
+    """The one line of a refusal: a library error with its flag, an OS error with its file."""
+    if isinstance(err, OSError):
+        where = f"{err.filename}: " if err.filename else ""
+        return f"{where}{err.strerror or err}"
+    if isinstance(err, MemoryError):
+        return f"out of memory ({err or 'the job does not fit'}); see {limits.ENV} in docs/model.md section 11.3"
+    argument = getattr(err, "argument", None)
+    return f"{flag(argument)} {err.detail}" if argument else str(err)
+
+
+def _dispatch(args) -> int:
+    """Check the output folder before anything is computed, then run the command."""
+    from tdyn import outputs
+
+    if args.command in WRITES:
+        outputs.check(args.out, args.command)
+    return args.func(args)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; every refusal is one line on stderr with exit status 2 (docs/model.md section 11)."""
     args = build_parser().parse_args(argv)
     if args.command in ("fit", "sweep"):
         _cpu_devices()
@@ -54,8 +85,16 @@ def main(argv: list[str] | None = None) -> int:
     jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "tdyn" / "jax"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     try:
-        return args.func(args)
-    except (ParamError, CliError) as err:
-        argument = getattr(err, "argument", None)
-        print(f"tdyn: error: {f'{flag(argument)} {err.detail}' if argument else err}", file=sys.stderr)
+        return _dispatch(args)
+    except (ParamError, CliError, OSError, MemoryError) as err:
+        print(f"tdyn: error: {_refusal(err)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("tdyn: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # a bug: one line, unless TDYN_TRACEBACK asks for the traceback
+        if os.environ.get("TDYN_TRACEBACK"):
+            raise
+        print(f"tdyn: internal error: {type(err).__name__}: {str(err)[:300]} (a bug in tdyn; set "
+              "TDYN_TRACEBACK=1 for the traceback and report it)", file=sys.stderr)
+        return INTERNAL_ERROR

@@ -36,7 +36,11 @@ def finite(name, lo, hi):
 
 
 def count(name):
-    return number(name, int, lambda v: v >= 1, lambda text: f"{name} must be >= 1, got {text!r}")
+    return number(name, int, lambda v: v >= 1, lambda text: f"{name} must be an integer >= 1, got {text!r}")
+
+
+def natural(name):
+    return number(name, int, lambda v: v >= 0, lambda text: f"{name} must be an integer >= 0, got {text!r}")
 
 
 def load(args):

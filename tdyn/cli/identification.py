@@ -6,7 +6,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from tdyn.cli.arguments import CliError, model, overrides
+from tdyn.cli.arguments import model, overrides
 
 
 def _fit_config(args):
@@ -19,20 +19,23 @@ def _fit_config(args):
                          overrides=tuple(overrides(args.set)), options=options, backend=model(args))
 
 
+def _announcement(problem, X0, config) -> str:
+    """The fit's first lines on stderr: what is fitted to what, with how many starts."""
+    n = len(problem.labels)
+    kind = "steady points" if problem.static.steady else f"runs on a {problem.t.size}-step grid (dt = {problem.dt_s:g} s)"
+    return (f"fitting {', '.join(f.name for f in problem.static.free)}\n  to {n} {kind}, {problem.n_data()} data; "
+            f"{X0.shape[0]} start(s), {config.options.optimizer}; the first iteration includes the compile")
+
+
 def cmd_fit(args) -> int:
     from tdyn.identify import job, report
 
-    out = Path(args.out)
     config = _fit_config(args)
     problem, X0 = job.prepare(args.dataset, config)
-    n = len(problem.labels)
-    kind = "steady points" if problem.static.steady else f"runs on a {problem.t.size}-step grid (dt = {problem.dt_s:g} s)"
-    print(f"fitting {', '.join(f.name for f in problem.static.free)}\n  to {n} {kind}, {problem.n_data()} data; "
-          f"{X0.shape[0]} start(s), {config.options.optimizer}; the first iteration includes the compile",
-          file=sys.stderr, flush=True)
-    result = job.fit(args.dataset, out, config, resume=args.resume, prepared=(problem, X0))
+    announce = lambda p, x: print(_announcement(p, x, config), file=sys.stderr, flush=True)
+    result = job.fit(args.dataset, Path(args.out), config, resume=args.resume, prepared=(problem, X0), announce=announce)
     print(report.summary_table(result))
-    print(f"done in {result['wall_s']:.1f} s; wrote {out}/ (fit.json, fitted_vehicle.toml, plots)")
+    print(f"done in {result['wall_s']:.1f} s; wrote {args.out}/ (fit.json, fitted_vehicle.toml, plots)")
     return 0
 
 
@@ -76,12 +79,11 @@ def cmd_synth(args) -> int:
 def cmd_report(args) -> int:
     from tdyn.identify import report
 
-    d = Path(args.dir)
-    if not (d / "fit.json").is_file():
-        raise CliError(f"{d}: no fit.json (run tdyn fit ... --out {d} first)")
-    fit, traces = report.load(d)
-    print(report.summary_table(fit))
+    fit, traces = report.load(args.dir)
+    table = report.summary_table(fit)
     if traces is not None:
-        report.plots(d, fit, traces)
-        print(f"redrew the plots in {d}/")
+        report.redraw(args.dir, fit, traces)
+    print(table)
+    if traces is not None:
+        print(f"redrew the plots in {args.dir}/")
     return 0

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import re
 
 from tdyn.cli import identification, simulation
-from tdyn.cli.arguments import count, finite, positive
+from tdyn.cli.arguments import count, finite, natural, positive
 
 EPILOG_SIMULATE = """\
 examples:
@@ -82,6 +83,17 @@ cost.png, correlation.png, and checkpoint.json (written every iteration, for --r
 """
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (docs/model.md section 11): `tdyn: error: ...`, exit status 2, the
+    usage block left to --help; subcommands' parsers are of this class too."""
+
+    def error(self, message: str):
+        m = re.match(r"argument (\S+?)(?:/\S+)?: (.*)", message)
+        if m and m.group(1) in m.group(2):  # our number types name the flag already
+            message = m.group(2)
+        self.exit(2, f"tdyn: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from tdyn import backend, scenario, steering, study, sweep
     from tdyn.identify.optimize import OPTIMIZERS
@@ -89,7 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     drives = CHOICES[("driveline", "drive")]
 
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="tdyn",
         description="Differentiable drive-system dynamics of AWD machines without a centre differential.",
     )
@@ -208,10 +220,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("dataset", help="dataset folder (dataset.toml + one CSV per run; docs/model.md section 4)")
     f.add_argument("--free", nargs="+", metavar="FIELD[=LO:HI]", help="free parameters (replaces the default set)")
     f.add_argument("--prior", action="append", default=[], metavar="FIELD=MEAN:SD", help="Gaussian prior on a free field")
-    f.add_argument("--multistart", type=int, default=1, metavar="N",
+    f.add_argument("--multistart", type=count("--multistart"), default=1, metavar="N",
                    help="N starts: the vehicle file's values, then a Halton sample of the bounds (default 1)")
     f.add_argument("--optimizer", choices=OPTIMIZERS, default="lm", help="default lm (Levenberg-Marquardt)")
-    f.add_argument("--max-iterations", type=int, default=100, metavar="N", help="iteration budget (default 100)")
+    f.add_argument("--max-iterations", type=count("--max-iterations"), default=100, metavar="N",
+                   help="iteration budget (default 100)")
     f.add_argument("--no-offsets", action="store_true", help="no per-run sensor offsets on the front-axle torque")
     f.add_argument("--gain", action="store_true", help="fit a common gain of the front-axle torque sensor")
     f.add_argument("--huber", type=positive("--huber"), metavar="DELTA",
@@ -242,7 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--truth", required=True, help="partial vehicle TOML: the true values")
     sy.add_argument("--noise", help="NOISE.toml (white_Nm, offset_Nm, road_Nm, road_band_Hz), or none "
                                     "(default: the documented default noise)")
-    sy.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sy.add_argument("--seed", type=natural("--seed"), default=0, help="random seed, an integer >= 0 (default 0)")
     sy.add_argument("--rate-hz", type=positive("--rate-hz"), default=100.0, help="log rate = simulation grid (default 100)")
     sy.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a vehicle field")
     sy.add_argument("--record-command", action="store_true", help="write this command line into the provenance")

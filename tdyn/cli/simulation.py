@@ -3,6 +3,7 @@ tdyn.sweep) -> printed summaries."""
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -21,25 +22,25 @@ def _protocol(args):
 
 
 def cmd_simulate(args) -> int:
-    from tdyn import experiment
+    from tdyn import experiment, outputs
 
     params = load(args)
-    out = Path(args.out)
     backend = model(args)
     run = experiment.build(params, _protocol(args), backend, args.steady)
     title = experiment.label(Path(args.vehicle).name, params, run, backend)
-    if args.steady:
-        summary = experiment.write_steady(out, experiment.solve_steady(params, run), title)
-    else:
-        print(f"simulating {run.duration_s:g} s at dt = {float(params.sim.dt_s) * 1e3:g} ms ({run.n_steps} steps, "
-              f"{backend.name} backend) ...", file=sys.stderr, flush=True)
-        t0 = time.perf_counter()
-        outputs = experiment.simulate(params, run, backend)
-        print(f"done in {time.perf_counter() - t0:.1f} s (compile included)", file=sys.stderr)
-        summary = experiment.summary(params, run, outputs, backend)
-        experiment.write(out, params, run, outputs, summary, title)
+    with outputs.staged(args.out, "simulate") as work:
+        if args.steady:
+            summary = experiment.write_steady(work, experiment.solve_steady(params, run), title)
+        else:
+            print(f"simulating {run.duration_s:g} s at dt = {float(params.sim.dt_s) * 1e3:g} ms ({run.n_steps} steps, "
+                  f"{backend.name} backend) ...", file=sys.stderr, flush=True)
+            t0 = time.perf_counter()
+            outputs_ = experiment.simulate(params, run, backend)
+            print(f"done in {time.perf_counter() - t0:.1f} s (compile included)", file=sys.stderr)
+            summary = experiment.summary(params, run, outputs_, backend)
+            experiment.write(work, params, run, outputs_, summary, title)
     _print_summary(summary)
-    print(f"wrote {out}/")
+    print(f"wrote {args.out}/")
     return 0
 
 
@@ -60,17 +61,20 @@ def _print_summary(summary: dict) -> None:
 
 
 def cmd_study(args) -> int:
-    from tdyn import study
+    from tdyn import outputs, study
     from tdyn.params import load_vehicle, parse_override
 
     data = Path(args.data)
     if not (data / "dataset.toml").is_file():
         raise CliError(f"{data}: no dataset.toml (run from the tdyn checkout, or pass --data DIR)")
     vehicle = load_vehicle(args.vehicle, [parse_override(x) for x in args.set])
+    published = study.published(data)
+    study.finding_list(data)
     t0 = time.perf_counter()
-    results = study.run(vehicle, data, Path(args.out), progress=lambda m: print(m, file=sys.stderr, flush=True))
+    with outputs.staged(args.out, "study") as work:
+        results = study.run(vehicle, data, work, progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(f"done in {time.perf_counter() - t0:.0f} s; findings ({next(iter(study.VARIANTS))}):")
-    for row in study.findings(results, study.published(data), data):
+    for row in study.findings(results, published, data):
         print(f"  {row['id']:<24} {row['reproduced']:<4} model: {row['model'] or '-'}; published: {row['published'] or '-'}")
     print(f"wrote {args.out}/ (report.md, findings.csv, results.json, tables as .csv and .md, figures as .png)")
     return 0
@@ -79,30 +83,31 @@ def cmd_study(args) -> int:
 def cmd_sweep(args) -> int:
     import jax
 
-    from tdyn import files, sweep
+    from tdyn import files, outputs, sweep
 
     params = load(args)
     devices = jax.devices()
     axes = [sweep.parse_grid(g) for g in args.grid]
     prepared = sweep.prepare(params, axes, args.steady, args.protocol, args.outputs, args.grad, args.duration_s,
                              args.distance_m, args.radius_convention, args.chunk, model(args))
-    print(f"sweeping {prepared.n} design points ({' x '.join(f'{a.name} [{len(a.values)}]' for a in axes)}), "
-          f"{'steady states' if args.steady else args.protocol + ' rollouts'}{', with sensitivities' if args.grad else ''}"
-          f", drive {params.driveline.drive}, {args.backend} backend, on {len(devices)} {devices[0].platform} "
-          "device(s); the first chunk includes the compile", file=sys.stderr, flush=True)
-    result = sweep.evaluate(prepared, devices, progress=True)
-    summary = sweep.summary(result, str(args.vehicle), params.driveline.drive)
-    out = Path(args.out)
-    if jax.process_index() == 0:
-        made = sweep.write(out, result)
-        files.write_json(out / "summary.json", summary)
-        sweep.write_figures(out, result)
+    with outputs.staged(args.out, "sweep") if jax.process_index() == 0 else contextlib.nullcontext() as work:
+        print(f"sweeping {prepared.n} design points ({' x '.join(f'{a.name} [{len(a.values)}]' for a in axes)}), "
+              f"{'steady states' if args.steady else args.protocol + ' rollouts'}"
+              f"{', with sensitivities' if args.grad else ''}, drive {params.driveline.drive}, {args.backend} backend, "
+              f"on {len(devices)} {devices[0].platform} device(s); the first chunk includes the compile",
+              file=sys.stderr, flush=True)
+        result = sweep.evaluate(prepared, devices, progress=True)
+        summary = sweep.summary(result, str(args.vehicle), params.driveline.drive)
+        if work is not None:
+            made = sweep.write(work, result)
+            files.write_json(work / "summary.json", summary)
+            sweep.write_figures(work, result)
     _print_sweep(result, summary)
     if summary["failed_points"]:
         print(f"tdyn: {summary['failed_points']} of {result.n} design points did not converge or are non-finite "
               "(kept in the table; see steady_converged)", file=sys.stderr)
         return 1
-    print(f"wrote {out}/ ({', '.join(made)}, summary.json, figures)")
+    print(f"wrote {args.out}/ ({', '.join(made)}, summary.json, figures)")
     return 0
 
 

@@ -11,16 +11,18 @@ import jax
 import numpy as np
 
 from tdyn import backend as backends
+from tdyn import limits
 from tdyn import progress as progress_bar
 from tdyn import scenario
 from tdyn.params import SECTIONS, ParamError, VehicleParams
 from tdyn.sweep import devices as dev
-from tdyn.sweep.grid import MODE, SCENARIO, Axis, check_corners, check_radii, kind, points
+from tdyn.sweep.grid import MODE, SCENARIO, Axis, check_corners, check_radii, check_size, kind, points, size
 from tdyn.sweep.point import DEFAULT_OUTPUTS, DIAGNOSTICS, STRAIGHT_OUTPUTS, Plan, output_names, template
 from tdyn.sweep.table import Result, grad_column
 from tdyn.vehicle import drive_source
 
 DEFAULT_CHUNK = {"steady": 2048, "rollout": 256}
+PATH_FLOATS = 4  # a rollout's per-step memory per point: the reference point's path and scan buffers
 
 
 @dataclass(frozen=True)
@@ -75,6 +77,20 @@ def _outputs(params, kind_, outputs, backend) -> tuple[str, ...]:
     return tuple(outputs) + extra
 
 
+def _check_memory(params: VehicleParams, axes: list[Axis], kind_: str, outputs, grad: bool, duration_s: float,
+                  chunk: int | None) -> None:
+    """Refuse a sweep whose table, or whose rollout inputs and paths (a chunk's points x the steps, with
+    one tangent per numeric axis), would not fit the memory limit (tdyn.limits); a straight rollout
+    shorter than two steps."""
+    n_grad = sum(a.numeric for a in axes) if grad else 0
+    n_out = len(outputs or DEFAULT_OUTPUTS + STRAIGHT_OUTPUTS) + len(DIAGNOSTICS)
+    check_size(axes, n_out * (1 + n_grad))
+    if kind_ == "straight":
+        points_per_chunk = min(chunk or DEFAULT_CHUNK["rollout"], size(axes))
+        per_step = limits.FLOAT * (2 * limits.INPUT_FLOATS + PATH_FLOATS * points_per_chunk * (1 + n_grad))
+        limits.check_steps(duration_s, float(params.sim.dt_s), per_step, "duration_s")
+
+
 def prepare(params: VehicleParams, axes: list[Axis], steady: bool = True, protocol: str = "straight", outputs=None,
             grad: bool = False, duration_s: float = 10.0, distance_m: float | None = None,
             convention: str = "reference", chunk: int | None = None,
@@ -85,6 +101,7 @@ def prepare(params: VehicleParams, axes: list[Axis], steady: bool = True, protoc
                          "(drop steady or use the planar backend)", "steady")
     kind_, turn = kind(steady, protocol, axes, distance_m)
     check_corners(params, axes)
+    _check_memory(params, axes, kind_, outputs, grad, duration_s, chunk)
     grid = points(axes)
     n = len(next(iter(grid.values()))) if grid else 1
     numeric = [a for a in axes if a.numeric]

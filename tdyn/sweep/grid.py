@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tdyn import steering
+from tdyn import limits, steering
 from tdyn.params import BEKKER_ONLY, CHOICES, SCHEMA, SECTIONS, ParamError, Spec, VehicleParams, to_dict, validate
 
 # Scenario fields a grid may name besides the vehicle's (defaults: those of `tdyn simulate`).
@@ -31,6 +31,9 @@ SCENARIO: dict[str, Spec] = {
 MODE = "steer.mode"
 SWEEP_PROTOCOLS = ("straight", "fws", "4ws")  # the protocols a sweep runs: straight, or turns of either mode
 STEERING_CYCLE_FIELDS = ("steer.radius_m", "scenario.carrier_speed_rad_s", "scenario.pedal")
+AXIS_BYTES_PER_VALUE = 100  # an axis value as a float, a Python float in the tuple and its table column
+# A design point's memory per table column [bytes]: the values, the sensitivities, the columns, the CSV.
+TABLE_BYTES_PER_VALUE = 48
 
 
 @dataclass(frozen=True)
@@ -110,12 +113,25 @@ def parse_grid(text: str) -> Axis:
                              "grid") from None
         if n < 1 or (n == 1 and start != stop):
             raise ParamError(f"{text}: n = {n} must be >= 2 (or 1 with start = stop)", "grid")
+        limits.check(n * AXIS_BYTES_PER_VALUE, f"{name}: {n:.3g} values", "grid")
         return axis(name, np.linspace(start, stop, n).tolist())
     try:
         values = [float(v) for v in rhs.split(",")]
     except ValueError:
         raise ParamError(f"{text}: values must be numbers (valid range {spec.range_text()})", "grid") from None
     return axis(name, values)
+
+
+def size(axes: list[Axis]) -> int:
+    """The number of design points: the product of the axes' lengths."""
+    return math.prod(len(a.values) for a in axes)
+
+
+def check_size(axes: list[Axis], columns: int) -> None:
+    """Refuse a grid whose table of `columns` per point would not fit the memory limit."""
+    n = size(axes)
+    limits.check(n * (len(axes) + columns) * TABLE_BYTES_PER_VALUE,
+                 f"{' x '.join(str(len(a.values)) for a in axes)} = {n:.3g} design points", "grid")
 
 
 def points(axes: list[Axis]) -> dict[str, np.ndarray]:

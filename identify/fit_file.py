@@ -1,0 +1,108 @@
+"""Reading back what a fit wrote (docs/model.md section 11.1): fit.json and traces.npz, checked against
+the shape `tdyn report` and the plots read, so a damaged, truncated or foreign file is refused in one
+line (ParamError) naming the file and the first field that does not fit, instead of failing half-way
+through a table or a figure.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from tdyn import reading
+from tdyn.params import ParamError
+
+NUMBER = (int, float)
+OPTIONAL = (int, float, type(None))
+# fit.json's fields that the summary table and the plots read: {field: type}.
+TOP = {"parameters": dict, "cost": NUMBER, "iterations": int, "stop_reason": str, "multistart": dict,
+       "n_data": int, "dof": int, "residual_scale": OPTIONAL, "sigma_Nm": NUMBER, "covariance_method": str,
+       "identifiability": dict, "cost_history": list, "optimizer": str, "correlation": dict}
+PARAMETER = {"estimate": NUMBER, "stderr": OPTIONAL, "ci95": list}
+MULTISTART = {"starts": int, "same_optimum": int}
+IDENTIFIABILITY = {"directions": list, "poorly_determined": list, "notes": list}
+DIRECTION = {"status": str, "text": str, "relative": NUMBER, "sd": OPTIONAL}
+LUMPED = {"estimate": NUMBER, "stderr": OPTIONAL, "unit": str}
+TRACES = ("t", "measured", "model", "mask", "labels", "targets")
+
+
+def _fields(obj, spec: dict, where: str, path: Path) -> dict:
+    """obj as a dict holding every field of spec with its type; ParamError naming the first that does not."""
+    if not isinstance(obj, dict):
+        raise ParamError(f"{path}: {where or 'the file'} must be a JSON object; not a fit.json of tdyn fit "
+                         "(damaged? run tdyn fit again)")
+    for key, kind in spec.items():
+        v = obj.get(key, ParamError)
+        if v is ParamError or isinstance(v, bool) or not isinstance(v, kind):
+            name = f"{where}.{key}" if where else key
+            raise ParamError(f"{path}: field {name!r} is {'missing' if v is ParamError else 'malformed'}; "
+                             "not a fit.json of tdyn fit (damaged? run tdyn fit again)")
+    return obj
+
+
+def _numbers(values, where: str, path: Path, optional: bool = True) -> None:
+    ok = (lambda v: v is None or isinstance(v, NUMBER)) if optional else (lambda v: isinstance(v, NUMBER))
+    if not isinstance(values, list) or not all(ok(v) and not isinstance(v, bool) for v in values):
+        raise ParamError(f"{path}: field {where!r} must be a list of numbers; not a fit.json of tdyn fit")
+
+
+def check_fit(fit, path: Path) -> dict:
+    """fit.json's value, refused unless it has every field (and type) the report reads."""
+    _fields(fit, TOP, "", path)
+    for name, p in fit["parameters"].items():
+        _fields(p, PARAMETER, f"parameters.{name}", path)
+        _numbers(p["ci95"], f"parameters.{name}.ci95", path)
+        if len(p["ci95"]) != 2:
+            raise ParamError(f"{path}: field 'parameters.{name}.ci95' must be [lo, hi]")
+        for key in ("truth", "error_rel"):
+            if key in p:
+                _numbers([p[key]], f"parameters.{name}.{key}", path, optional=False)
+    _fields(fit["multistart"], MULTISTART, "multistart", path)
+    ident = _fields(fit["identifiability"], IDENTIFIABILITY, "identifiability", path)
+    for i, d in enumerate(ident["directions"]):
+        _fields(d, DIRECTION, f"identifiability.directions[{i}]", path)
+    for key in ("poorly_determined", "notes"):
+        if not all(isinstance(s, str) for s in ident[key]):
+            raise ParamError(f"{path}: field 'identifiability.{key}' must be a list of strings")
+    lumped = _fields(fit, {"lumped": dict}, "", path)["lumped"] if "lumped" in fit else {}
+    for name, v in lumped.items():
+        _fields(v, LUMPED, f"lumped.{name}", path)
+        if "truth" in v or "error_rel" in v:
+            _numbers([v.get("truth"), v.get("error_rel")], f"lumped.{name}.truth", path, optional=False)
+    _numbers(fit["cost_history"], "cost_history", path, optional=False)
+    corr = _fields(fit["correlation"], {"names": list, "matrix": list}, "correlation", path)
+    for row in corr["matrix"]:
+        _numbers(row, "correlation.matrix", path)
+        if len(row) != len(corr["names"]):
+            raise ParamError(f"{path}: field 'correlation.matrix' must be square over correlation.names")
+    return fit
+
+
+def read_fit(path: Path) -> dict:
+    """fit.json read and checked (check_fit)."""
+    return check_fit(reading.read_json(path, "the fit.json of tdyn fit"), path)
+
+
+def read_traces(path: Path) -> dict:
+    """traces.npz as a mapping of arrays, refused unless it holds TRACES with consistent shapes:
+    measured, model and mask [C, R, N], t [N], labels [R], targets [C]."""
+    reading.read_bytes(path, "the traces.npz of tdyn fit")
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            tr = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
+        raise ParamError(f"{path}: cannot be read as .npz ({type(err).__name__}); damaged? run tdyn fit again") from None
+    missing = [k for k in TRACES if k not in tr]
+    if missing:
+        raise ParamError(f"{path}: has no array {missing[0]!r}; not a traces.npz of tdyn fit")
+    if tr["measured"].ndim != 3:
+        raise ParamError(f"{path}: array 'measured' has shape {tr['measured'].shape}, not [channels, runs, steps]")
+    C, R, N = tr["measured"].shape
+    shapes = {"model": (C, R, N), "mask": (C, R, N), "t": (N,), "labels": (R,), "targets": (C,)}
+    for k, shape in shapes.items():
+        if tr[k].shape != shape or (k in ("labels", "targets")) != (tr[k].dtype.kind == "U"):
+            raise ParamError(f"{path}: array {k!r} has shape {tr[k].shape} and type {tr[k].dtype}, not those of a "
+                             "traces.npz of tdyn fit")
+    return tr
