@@ -374,11 +374,12 @@ def describe(ds: Dataset, params) -> str:
 def steps(ds: Dataset, dt_s: float) -> int:
     """The length of the simulation grid t_k = k*dt_s [s] over the longest time-series run; DatasetError
     where a run spans fewer than two steps of it."""
-    for r in ds.runs:
-        if math.floor(r.duration_s / dt_s + 1e-9) < 1:
+    counts = [min(r.duration_s / dt_s, 1e18) for r in ds.runs]  # capped: the memory check refuses those
+    for r, n in zip(ds.runs, counts):
+        if n + 1e-9 < 1:
             _err(r.file, f"run {r.id!r} lasts {r.duration_s:g} s, less than one step of the simulation grid "
                          f"(dt = {dt_s:g} s); a fit needs two grid points per run")
-    return max(int(math.floor(r.duration_s / dt_s + 1e-9)) + 1 for r in ds.runs)
+    return max(int(math.floor(n + 1e-9)) + 1 for n in counts)
 
 
 def grid(ds: Dataset, dt_s: float) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:

@@ -7,6 +7,7 @@ folder as a whole (tdyn.outputs).
 from __future__ import annotations
 
 import dataclasses
+import math
 import shutil
 import time
 from pathlib import Path
@@ -17,7 +18,7 @@ from tdyn.identify import dataset, optimize, parameters, report, residuals, unce
 from tdyn import backend as tdyn_backend
 from tdyn import files, limits, outputs
 from tdyn.identify.fit_state import FitState
-from tdyn.params import BEKKER_ONLY, load_vehicle
+from tdyn.params import BEKKER_ONLY, SCHEMA, ParamError, load_vehicle
 from tdyn.progress import bar as progress_bar
 
 CHECKPOINT = "checkpoint.json"
@@ -64,6 +65,9 @@ def prepare(folder, config: FitConfig):
     """The batched problem and the starts X0 [S, K] of a fit, after every check that needs no model run:
     the options, the dataset and vehicle, the free set, the grid and the memory (tdyn.limits)."""
     optimize.check(config.options, config.multistart)
+    spec = SCHEMA["sim"]["dt_s"]
+    if config.dt_s is not None and not (math.isfinite(config.dt_s) and spec.contains(config.dt_s)):
+        raise ParamError(f"= {config.dt_s:g} s is outside the valid range of sim.dt_s {spec.range_text()}", "dt_s")
     ds = dataset.load(folder)
     params = load_vehicle(config.vehicle or ds.vehicle, list(config.overrides))
     dataset.check_vehicle(ds, params)

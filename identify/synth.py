@@ -20,6 +20,7 @@ give the same files.
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 from pathlib import Path
@@ -29,8 +30,8 @@ import numpy as np
 
 from tdyn.identify import residuals
 from tdyn.identify.dataset import RUN_NUMBERS, Run
-from tdyn import files, outputs, reading, simulate, steering
-from tdyn.params import ParamError, added_masses, apply_overrides, from_dict, read_toml, stack, with_added_masses
+from tdyn import files, limits, outputs, reading, simulate, steering
+from tdyn.params import SCHEMA, ParamError, added_masses, apply_overrides, from_dict, read_toml, stack, with_added_masses
 from tdyn.vehicle import initial_state
 from tdyn.vehicle_file import check_partial
 
@@ -146,6 +147,15 @@ def _dataset_toml(name, vehicle_rel, provenance, sigma, dt, noise, tables, runs)
     return "\n".join(lines) + "\n"
 
 
+def _step(rate_hz: float) -> float:
+    """The simulation step 1 / rate_hz [s], refused (argument "rate_hz") outside the range of sim.dt_s."""
+    spec = SCHEMA["sim"]["dt_s"]
+    if not (rate_hz > 0 and math.isfinite(rate_hz) and spec.contains(1.0 / rate_hz)):
+        raise SynthError(f"= {rate_hz:g} Hz: the log rate is the simulation grid, so 1 / rate must lie in sim.dt_s's "
+                         f"valid range {spec.range_text()} ({1 / spec.hi:g} to {1 / spec.lo:g} Hz)", "rate_hz")
+    return 1.0 / rate_hz
+
+
 def synthesize(vehicle: Path, truth: Path, noise: dict, seed: int, out: Path, programme=PROGRAMME,
                rate_hz: float = RATE_HZ, overrides=(), name: str | None = None, command: str = "",
                noise_file: Path | None = None) -> Path:
@@ -153,12 +163,15 @@ def synthesize(vehicle: Path, truth: Path, noise: dict, seed: int, out: Path, pr
     which checks the folder first). The truth file (and the noise file, when given) are copied into it
     as truth.toml and noise.toml."""
     outputs.check(out, "synth")
-    dt = 1.0 / rate_hz
+    dt = _step(rate_hz)
     params = truth_vehicle(vehicle, truth, [*overrides, ("sim.dt_s", dt)])
     tables = [dict(t) for t in programme]
     runs = [_run(t) for t in tables]
     # Every log is as long as the steering cycle: runs are batched at one length anyway.
     cycle = max(residuals.cycle_timeline(r.settings).duration_s for r in runs)
+    steps = cycle / dt
+    limits.check(steps * len(runs) * limits.ROLLOUT_BYTES_PER_STEP,
+                 f"= {rate_hz:g} Hz: {len(runs)} logs of {cycle:g} s ({steps:.3g} steps each)", "rate_hz")
     logs = simulate_runs(params, runs, dt, [cycle] * len(runs))
     rng = np.random.Generator(np.random.PCG64(seed))
     v_max = max(float(np.max(np.abs(c["vehicle_speed_mps"]))) for _, c in logs) or 1.0

@@ -136,8 +136,11 @@ def build(params: VehicleParams, protocol: Protocol, backend: backends.Backend =
         inputs = scenario.steering_cycle(dt, steer, p.carrier_speed_rad_s, p.pedal)
         return Run(p, steer, constant, inputs, inputs.grade_rad.shape[0] * dt)
     duration = _duration(params, p, constant)
-    argument = "duration_s" if p.distance_m is None else "distance_m"
-    limits.check_steps(duration, dt, limits.ROLLOUT_BYTES_PER_STEP, argument)
+    if p.distance_m is None:
+        limits.check_steps(duration, dt, limits.ROLLOUT_BYTES_PER_STEP, "duration_s")
+    else:
+        limits.check_steps(duration, dt, limits.ROLLOUT_BYTES_PER_STEP, "distance_m",
+                           f"= {p.distance_m:g} m (a run of {duration:g} s)")
     inputs = scenario.protocol(p.name, duration, dt, p.carrier_speed_rad_s, p.motor_torque_Nm, p.pedal,
                                math.atan(p.grade_pct / 100.0), p.ramp_s, p.idle_s, p.stop_s, large)
     return Run(p, steer, constant, inputs, duration)

@@ -31,6 +31,8 @@ ROLLOUT_BYTES_PER_STEP = 6 * 1024
 
 def size_text(n: float) -> str:
     """A byte count for people: '3.6 TiB', '512 MiB', '12 B'."""
+    if not math.isfinite(n) or n >= 2**70:
+        return "more than 1 ZiB"
     for unit, scale in (("PiB", 2**50), ("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
         if n >= scale:
             return f"{n / scale:.3g} {unit}"
@@ -79,8 +81,9 @@ def check(need: float, what: str, argument: str | None = None, error=ParamError)
     size, e.g. "5e+11 time steps of 2 ms"."""
     cap, source = limit()
     if need > cap:
-        raise error(f"{what} would need about {size_text(need)} of memory; the limit is {size_text(cap)} "
-                    f"({source})", argument)
+        amount = size_text(need)
+        raise error(f"{what} would need {'' if amount.startswith('more') else 'about '}{amount} of memory; the limit "
+                    f"is {size_text(cap)} ({source})", argument)
 
 
 def check_file(path: Path, size: int, error=ParamError) -> None:
@@ -88,12 +91,14 @@ def check_file(path: Path, size: int, error=ParamError) -> None:
     check(size * READ_FACTOR, f"{path}: reading this {size_text(size)} file", None, error)
 
 
-def check_steps(duration_s: float, dt_s: float, bytes_per_step: float, argument: str) -> int:
-    """The step count of a rollout of duration_s at dt_s, refused (argument at fault) below two steps or
-    when bytes_per_step * steps exceed the memory limit."""
-    n = round(duration_s / dt_s)
-    if n < 2:
-        raise ParamError(f"= {duration_s:g} s is shorter than two time steps of {dt_s:g} s (the least a rollout "
-                         f"can run: {2 * dt_s:g} s)", argument)
-    check(n * bytes_per_step, f"= {duration_s:g} s at dt = {dt_s:g} s ({n:.3g} time steps)", argument)
-    return int(n)
+def check_steps(duration_s: float, dt_s: float, bytes_per_step: float, argument: str, given: str = "") -> int:
+    """The step count of a rollout of duration_s at dt_s, refused (ParamError about `argument`, whose
+    value `given` describes: default "= duration_s s") below two steps or when bytes_per_step * steps
+    exceed the memory limit."""
+    given = given or f"= {duration_s:g} s"
+    steps = duration_s / dt_s
+    if steps < 1.5:
+        raise ParamError(f"{given} is shorter than two time steps of {dt_s:g} s (the least a rollout can run: "
+                         f"{2 * dt_s:g} s)", argument)
+    check(steps * bytes_per_step, f"{given}: {steps:.3g} time steps of {dt_s:g} s", argument)
+    return round(steps)
