@@ -117,6 +117,7 @@ def fit(folder, out, config: FitConfig = FitConfig(), resume: bool = False, prog
     with outputs.staged(out, "fit", resume=resume, resumable=True) as work:
         if resume:
             _checkpoint_into(out, work)
+            optimize.resume_state(problem, config.options, X0, work / CHECKPOINT)  # refused before any output
         if announce is not None:
             announce(problem, X0)
         return _run(problem, X0, config, work, resume, progress, t0)

@@ -102,6 +102,12 @@ def _resume(checkpoint: Path | None, key: str, X0: np.ndarray) -> FitState:
     return state
 
 
+def resume_state(problem: Problem, options: Options, X0: np.ndarray, checkpoint: Path) -> FitState:
+    """The state a resumed fit goes on from: the checkpoint, refused (ResumeError, one line) when it is
+    missing, damaged or of another fit."""
+    return _resume(checkpoint, fingerprint(problem, options, X0), X0)
+
+
 def run(problem: Problem, X0: np.ndarray, options: Options, checkpoint: Path | None = None, resume: bool = False,
         on_iteration: Callable[[FitState, float], None] | None = None):
     """Fit from the starts X0 [S, K] until every start stops or the budget is spent, writing the

@@ -17,6 +17,9 @@ import pytest
 from tdyn import outputs
 from tdyn.params import ParamError
 
+# The forked child only touches files, never JAX, so JAX's warning about fork does not apply.
+pytestmark = pytest.mark.filterwarnings("ignore:os.fork\\(\\) was called:RuntimeWarning")
+
 OLD = {"summary.json": "old summary", "timeseries.csv": "old csv"}
 NEW = {"summary.json": "new summary", "timeseries.csv": "new csv", "timeseries.png": "new png"}
 
@@ -74,7 +77,6 @@ def killed_at(point: str, out, step: int = 1) -> None:
     os.waitpid(pid, 0)
 
 
-@pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::RuntimeWarning")
 @pytest.mark.parametrize("point, step", [("lock", 1), ("body", 1), ("replace", 1), ("replace", 2)])
 @pytest.mark.parametrize("existing", [False, True], ids=["new", "replacing"])
 def test_a_kill_at_any_point_leaves_the_folder_whole_or_absent(tmp_path, point, step, existing):
