@@ -278,10 +278,11 @@ def _run(root: Path, where: str, table: dict) -> Run:
 
 def _named_file(meta_path: Path, key: str, name: str, path: Path) -> Path:
     """The file that dataset.toml names by `key` (= name), which must exist as a file."""
-    if path.is_dir():
+    found = reading.kind(path, DatasetError)
+    if found == "folder":
         _err(meta_path, f"{key} = {name!r}: {path} is a folder, not a file")
-    if not path.is_file():
-        _err(meta_path, f"{key} = {name!r}: no such file {path}")
+    if found != "file":
+        _err(meta_path, f"{key} = {number_text(name)}: no such file {path}")
     return path
 
 
@@ -301,9 +302,10 @@ def load(folder: str | Path) -> Dataset:
     """Read and validate a dataset folder. Raises DatasetError (one line) on the first problem."""
     root = Path(folder)
     meta_path = root / "dataset.toml"
-    if not root.is_dir():
-        _err(root, "is not a folder (a dataset folder holds dataset.toml and its CSVs)" if root.exists()
-             else "no such dataset folder")
+    found = reading.kind(root, DatasetError)
+    if found != "folder":
+        _err(root, "no such dataset folder" if found == "missing" else
+             "is not a folder (a dataset folder holds dataset.toml and its CSVs)")
     meta = reading.read_toml(meta_path, "a dataset folder holds dataset.toml and its CSVs", DatasetError)
     unknown = set(meta) - TOP_KEYS
     if unknown:

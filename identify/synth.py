@@ -59,7 +59,7 @@ def read_noise(noise: str | None) -> dict:
     model = dict(NOISE_DEFAULTS)
     if noise is None:
         return model
-    if not Path(noise).exists():
+    if reading.kind(noise, SynthError) == "missing":
         raise SynthError(f"{noise}: no such file (a NOISE.toml, or none for noise-free logs)", "noise")
     raw = reading.read_toml(noise, "a NOISE.toml, or none for noise-free logs", SynthError)
     for key, v in raw.items():

@@ -11,6 +11,7 @@ fit, not to predict the peak to the megabyte.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from pathlib import Path
@@ -52,8 +53,9 @@ def _parse_limit(text: str) -> int:
     return int(value * UNITS[unit])
 
 
+@functools.lru_cache(maxsize=1)
 def _machine_memory() -> int:
-    """Physical memory in bytes, or a smaller cgroup memory limit."""
+    """Physical memory in bytes, or a smaller cgroup memory limit (read once)."""
     try:
         total = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):

@@ -8,6 +8,7 @@ that cannot be used stops the job with one line naming the file and the cause, w
 - `read_toml`, `read_json`: parse errors with their position, nesting too deep, numbers of more
   digits than Python converts;
 - `read_csv`: comma-separated rows under a header; a file separated by ';' or tabs is named so;
+- `status`, `kind`: what a path names, with names the system refuses (a NUL character, too long) refused;
 - `inside`: a path named inside a file (a dataset's run file) that must stay inside its folder: no
   absolute path, no '..', no symlink that leads out;
 - `finite_float`: a TOML or JSON number as a finite float, or why it is not one.
@@ -68,21 +69,39 @@ def finite_float(value) -> float:
     return v
 
 
-def _stat(path: Path, what: str, error) -> os.stat_result:
+def shown(path) -> str:
+    """A path for a message, long ones cut."""
+    text = str(path)
+    return text if len(text) <= 200 else f"{text[:100]}...{text[-40:]} ({len(text)} characters)"
+
+
+def status(path, error=ParamError) -> os.stat_result | None:
+    """os.stat(path) (symlinks followed), None where nothing is there; error for a name the system
+    refuses (a NUL character, too long) or cannot look up."""
     try:
         return os.stat(path)
-    except FileNotFoundError:
-        raise error(f"{path}: no such file{f' ({what})' if what else ''}") from None
+    except (FileNotFoundError, NotADirectoryError):
+        return None
     except ValueError:
-        raise error(f"{path!s:.200}: not a valid path (it holds a NUL character)") from None
+        raise error(f"{shown(path)}: not a valid path (it holds a NUL character)") from None
     except OSError as err:
-        raise error(f"{path}: cannot read: {err.strerror}") from None
+        raise error(f"{shown(path)}: {err.strerror}") from None
+
+
+def kind(path, error=ParamError) -> str:
+    """"file", "folder", "other" (a device, pipe or socket) or "missing" (see status)."""
+    st = status(path, error)
+    if st is None:
+        return "missing"
+    return "folder" if stat.S_ISDIR(st.st_mode) else "file" if stat.S_ISREG(st.st_mode) else "other"
 
 
 def read_bytes(path: str | Path, what: str = "", error=ParamError) -> bytes:
     """The bytes of a regular file (`what` says what the file should be, for the messages)."""
     path = Path(path)
-    st = _stat(path, what, error)
+    st = status(path, error)
+    if st is None:
+        raise error(f"{shown(path)}: no such file{f' ({what})' if what else ''}")
     if stat.S_ISDIR(st.st_mode):
         raise error(f"{path}: is a folder, not a file{f' ({what})' if what else ''}")
     if not stat.S_ISREG(st.st_mode):
@@ -136,7 +155,11 @@ def read_toml(path: str | Path, what: str = "", error=ParamError) -> dict:
 
 def read_json(path: str | Path, what: str = "", error=ParamError):
     """The value of a JSON file; a damaged or truncated file is named as such."""
-    text = read_text(path, what, error)
+    return loads_json(read_text(path, what, error), path, what, error)
+
+
+def loads_json(text: str, path, what: str = "", error=ParamError):
+    """The value of JSON text read from path (for the messages)."""
     if not text.strip():
         raise error(f"{path}: is empty (damaged or truncated; expected {what or 'JSON'})")
     try:
@@ -170,7 +193,12 @@ def _separator_hint(header: list[str]) -> str:
 def read_csv(path: str | Path, what: str = "", error=ParamError) -> tuple[list[str], list[list[str]]]:
     """(header, data rows) of a comma-separated file: blank lines skipped, header names stripped and
     unique, every row as long as the header."""
-    rows = _rows(read_text(path, what, error), path, error)
+    return parse_csv(read_text(path, what, error), path, error)
+
+
+def parse_csv(text: str, path, error=ParamError) -> tuple[list[str], list[list[str]]]:
+    """(header, data rows) of CSV text read from path (see read_csv)."""
+    rows = _rows(text, path, error)
     if not rows:
         raise error(f"{path}: empty file: expected a header row and data rows")
     header = [h.strip() for h in rows[0]]

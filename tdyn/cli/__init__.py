@@ -17,7 +17,7 @@ import os
 import sys
 from pathlib import Path
 
-from tdyn import limits
+from tdyn import limits, reading
 from tdyn.cli.arguments import CliError
 from tdyn.cli.parser import build_parser
 from tdyn.params import ParamError
@@ -56,7 +56,7 @@ INTERNAL_ERROR = 3  # exit status of a failure that is tdyn's, not the input's
 def _refusal(err: Exception) -> str:
     """The one line of a refusal: a library error with its flag, an OS error with its file."""
     if isinstance(err, OSError):
-        where = f"{err.filename}: " if err.filename else ""
+        where = f"{reading.shown(err.filename)}: " if err.filename else ""
         return f"{where}{err.strerror or err}"
     if isinstance(err, MemoryError):
         return f"out of memory ({err or 'the job does not fit'}); see {limits.ENV} in docs/model.md section 11.3"

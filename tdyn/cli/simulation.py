@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from tdyn import reading
 from tdyn.cli.arguments import CliError, model, load
 
 
@@ -65,7 +66,7 @@ def cmd_study(args) -> int:
     from tdyn.params import load_vehicle, parse_override
 
     data = Path(args.data)
-    if not (data / "dataset.toml").is_file():
+    if reading.kind(data / "dataset.toml") != "file":
         raise CliError(f"{data}: no dataset.toml (run from the tdyn checkout, or pass --data DIR)")
     vehicle = load_vehicle(args.vehicle, [parse_override(x) for x in args.set])
     published = study.published(data)
