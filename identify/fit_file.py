@@ -1,4 +1,4 @@
-"""Reading back what a fit wrote (docs/model.md section 11.1): fit.json and traces.npz, checked against
+"""Reading back what a fit wrote (docs/model.md section 8.1): fit.json and traces.npz, checked against
 the shape `tdyn report` and the plots read, so a damaged, truncated or foreign file is refused in one
 line (ParamError) naming the file and the first field that does not fit, instead of failing half-way
 through a table or a figure.

@@ -1,4 +1,4 @@
-"""Memory budgets (docs/model.md section 11.3): a job's memory is estimated from its sizes before anything
+"""Memory budgets (docs/model.md section 8.3): a job's memory is estimated from its sizes before anything
 large is allocated, and a job that would not fit is refused in one line that says how much it would
 need and what the limit is.
 

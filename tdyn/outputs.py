@@ -1,4 +1,4 @@
-"""Output folders (docs/model.md section 11.2): a job's folder appears whole or not at all, one job at a
+"""Output folders (docs/model.md section 8.2): a job's folder appears whole or not at all, one job at a
 time writes it, and it is checked before anything is computed.
 
 - `check(out, command)`: the refusals that need no writing: `out` is a file, a symlink or the current

@@ -1,4 +1,4 @@
-"""Input files (docs/model.md section 11.1): every file tdyn reads goes through these readers, so a file
+"""Input files (docs/model.md section 8.1): every file tdyn reads goes through these readers, so a file
 that cannot be used stops the job with one line naming the file and the cause, whatever the command.
 
 - `read_bytes`: regular files only (a folder, a device or a pipe is refused), within the memory limit

@@ -1,4 +1,4 @@
-"""The bad-input corpus (docs/model.md section 11) as data: one Case per bad input, over every command.
+"""The bad-input corpus (docs/model.md section 8) as data: one Case per bad input, over every command.
 
 A case runs in a fresh folder holding a copy of data/ and of tests/data/good_tiny as tiny/ (its vehicle
 data/ewh35/vehicle.toml), after `files` are made there: {path: text or bytes, DIR (a folder),

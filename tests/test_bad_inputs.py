@@ -1,4 +1,4 @@
-"""The bad-input corpus (tests/bad_inputs.py; docs/model.md section 11): every case is refused with exit status
+"""The bad-input corpus (tests/bad_inputs.py; docs/model.md section 8): every case is refused with exit status
 2, one line on stderr naming the cause, no traceback, nothing on stdout and no change in the working
 folder; run in-process through tdyn.cli.main (every case fails before any model is compiled), and a few
 through `python -m tdyn` to check the entry point end to end. Unambiguous inputs (a UTF-8 byte-order

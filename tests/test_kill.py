@@ -1,4 +1,4 @@
-"""SIGKILL at random moments (docs/model.md section 11.2): `tdyn simulate`, `sweep` and `fit` run once to
+"""SIGKILL at random moments (docs/model.md section 8.2): `tdyn simulate`, `sweep` and `fit` run once to
 the end (which measures how long the job takes, T, and warms the compile cache), are then killed twice
 after delays drawn from a seeded RNG over [0.1 T, T], and run once more: after every kill the --out
 folder is absent or whole, and the last run leaves it whole with no temporaries beside it. While the

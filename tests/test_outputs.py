@@ -1,4 +1,4 @@
-"""Output folders (tdyn/outputs.py, docs/model.md section 11.2): whole or absent after a kill at any point of
+"""Output folders (tdyn/outputs.py, docs/model.md section 8.2): whole or absent after a kill at any point of
 a job, temporaries cleaned by the next job, a refusal leaves the working folder as it was, one job at a
 time per folder (a flock lock, stale locks taken over), and the checks made before anything runs.
 

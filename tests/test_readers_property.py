@@ -1,4 +1,4 @@
-"""Property tests of the readers (docs/model.md section 11.1): random mutations of the shipped files (bytes
+"""Property tests of the readers (docs/model.md section 8.1): random mutations of the shipped files (bytes
 inserted, replaced or deleted, lines dropped or repeated, numbers swapped for hard ones) fed to the
 vehicle TOML reader, the dataset reader (dataset.toml and the CSV logs) and the fit.json reader give a
 clean refusal (a ParamError of one line) or a valid result, never another exception. At least 2000

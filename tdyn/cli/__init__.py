@@ -59,7 +59,7 @@ def _refusal(err: Exception) -> str:
         where = f"{reading.shown(err.filename)}: " if err.filename else ""
         return f"{where}{err.strerror or err}"
     if isinstance(err, MemoryError):
-        return f"out of memory ({err or 'the job does not fit'}); see {limits.ENV} in docs/model.md section 11.3"
+        return f"out of memory ({err or 'the job does not fit'}); see {limits.ENV} in docs/model.md section 8.3"
     argument = getattr(err, "argument", None)
     return f"{flag(argument)} {err.detail}" if argument else str(err)
 
@@ -74,7 +74,7 @@ def _dispatch(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one command; every refusal is one line on stderr with exit status 2 (docs/model.md section 11)."""
+    """Run one command; every refusal is one line on stderr with exit status 2 (docs/model.md section 8)."""
     args = build_parser().parse_args(argv)
     if args.command in ("fit", "sweep"):
         _cpu_devices()

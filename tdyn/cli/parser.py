@@ -84,7 +84,7 @@ cost.png, correlation.png, and checkpoint.json (written every iteration, for --r
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (docs/model.md section 11): `tdyn: error: ...`, exit status 2, the
+    """argparse with one-line errors (docs/model.md section 8): `tdyn: error: ...`, exit status 2, the
     usage block left to --help; subcommands' parsers are of this class too."""
 
     def error(self, message: str):
