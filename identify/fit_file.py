@@ -28,6 +28,11 @@ LUMPED = {"estimate": NUMBER, "stderr": OPTIONAL, "unit": str}
 TRACES = ("t", "measured", "model", "mask", "labels", "targets")
 
 
+def _fits(v) -> bool:
+    """Not a bool, and an integer only where it fits a float (the table formats numbers as floats)."""
+    return not isinstance(v, bool) and (not isinstance(v, int) or abs(v) < 2**1023)
+
+
 def _fields(obj, spec: dict, where: str, path: Path) -> dict:
     """obj as a dict holding every field of spec with its type; ParamError naming the first that does not."""
     if not isinstance(obj, dict):
@@ -35,7 +40,7 @@ def _fields(obj, spec: dict, where: str, path: Path) -> dict:
                          "(damaged? run tdyn fit again)")
     for key, kind in spec.items():
         v = obj.get(key, ParamError)
-        if v is ParamError or isinstance(v, bool) or not isinstance(v, kind):
+        if v is ParamError or not isinstance(v, kind) or not _fits(v):
             name = f"{where}.{key}" if where else key
             raise ParamError(f"{path}: field {name!r} is {'missing' if v is ParamError else 'malformed'}; "
                              "not a fit.json of tdyn fit (damaged? run tdyn fit again)")
@@ -43,8 +48,8 @@ def _fields(obj, spec: dict, where: str, path: Path) -> dict:
 
 
 def _numbers(values, where: str, path: Path, optional: bool = True) -> None:
-    ok = (lambda v: v is None or isinstance(v, NUMBER)) if optional else (lambda v: isinstance(v, NUMBER))
-    if not isinstance(values, list) or not all(ok(v) and not isinstance(v, bool) for v in values):
+    ok = lambda v: (v is None and optional) or (isinstance(v, NUMBER) and _fits(v))
+    if not isinstance(values, list) or not all(ok(v) for v in values):
         raise ParamError(f"{path}: field {where!r} must be a list of numbers; not a fit.json of tdyn fit")
 
 

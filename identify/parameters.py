@@ -85,6 +85,10 @@ def _range(text: str, name: str) -> tuple[float, float]:
         raise FreeError(f"{name}: expected LO:HI (two numbers), got {text!r}", "free") from None
     if math.isnan(a) or math.isnan(b) or not a < b:
         raise FreeError(f"{name}: the range {text!r} needs LO < HI", "free")
+    section, key = name.split(".")
+    spec = SCHEMA[section][key]
+    if a < spec.lo or b > spec.hi:
+        raise FreeError(f"{name}: the range {text!r} must lie inside the field's valid range {spec.range_text()}", "free")
     return a, b
 
 

@@ -2,7 +2,8 @@
 
 A case runs in a fresh folder holding a copy of data/ and of tests/data/good_tiny as tiny/ (its vehicle
 data/ewh35/vehicle.toml), after `files` are made there: {path: text or bytes, DIR (a folder),
-Link(target) (a symlink), Mode(text, mode) (chmod), LOCKED (a lock held by another job)}. The command
+Link(target) (a symlink), Mode(text, mode) (chmod; a folder when text is None), LOCKED (a lock held by
+another job)}. The command
 must refuse with exit status 2, one line on stderr holding every word of `words`, no traceback, nothing
 on stdout, and leave the folder as it was (tests/test_bad_inputs.py).
 """
@@ -28,7 +29,7 @@ class Link:
 
 @dataclass(frozen=True)
 class Mode:
-    text: str
+    text: str | None
     mode: int
 
 
@@ -161,6 +162,7 @@ OUT = [
     _c("--out a symlink", sim(V, "--out", "o"), ["--out o", "symlink"], {"o": Link("data")}),
     _c("--out locked", sim(V, "--out", "o"), ["--out o", "another tdyn job (pid"], {".o.lock": LOCKED}),
     _c("--out cannot be made", sim(V, "--out", "/proc/tdyn/o"), ["--out /proc/tdyn/o", "cannot"]),
+    _c("--out in a read-only folder", sim(V, "--out", "ro/o"), ["--out ro/o", "cannot write in"], {"ro": Mode(None, 0o555)}),
 ]
 
 SWEEP = [
@@ -323,6 +325,10 @@ FIT = [
     _c("--free unknown", fit("--free", "ground.K", "--out", "o"), ["--free", "unknown vehicle field"]),
     _c("--free twice", fit("--free", "ground.K_m", "ground.K_m", "--out", "o"), ["--free ground.K_m: named twice"]),
     _c("--free bounds", fit("--free", "ground.K_m=a:b", "--out", "o"), ["--free", "ground.K_m"]),
+    _c("--free bounds outside the field", fit("--free", "ground.K_m=-1:1e400", "--out", "o"),
+       ["--free ground.K_m", "inside the field's valid range"]),
+    _c("--free reversed", fit("--free", "ground.K_m=0.02:0.01", "--out", "o"), ["--free ground.K_m", "LO < HI"]),
+    _c("--prior sd 0", fit("--free", "ground.K_m", "--prior", "ground.K_m=0.02:0", "--out", "o"), ["--prior", "SD > 0"]),
     _c("--prior not free", fit("--free", "ground.K_m", "--prior", "ground.f_r=0.02:0.005", "--out", "o"), ["--prior ground.f_r"]),
     _c("--huber 0", fit("--huber", "0", "--out", "o"), ["--huber", "> 0"]),
     _c("--resume without checkpoint", fit("--resume", "--out", "o"), ["--resume", "no checkpoint"]),

@@ -45,7 +45,10 @@ def make_folder(work: Path, files: dict) -> list:
         elif isinstance(content, Link):
             path.symlink_to(content.target)
         elif isinstance(content, Mode):
-            path.write_text(content.text)
+            if content.text is None:
+                path.mkdir()
+            else:
+                path.write_text(content.text)
             path.chmod(content.mode)
         else:
             (path.write_bytes if isinstance(content, bytes) else path.write_text)(content)
