@@ -106,8 +106,9 @@ def read_traces(path: Path) -> dict:
         raise ParamError(f"{path}: array 'measured' has shape {tr['measured'].shape}, not [channels, runs, steps]")
     C, R, N = tr["measured"].shape
     shapes = {"model": (C, R, N), "mask": (C, R, N), "t": (N,), "labels": (R,), "targets": (C,)}
-    for k, shape in shapes.items():
-        if tr[k].shape != shape or (k in ("labels", "targets")) != (tr[k].dtype.kind == "U"):
+    for k, shape in {"measured": (C, R, N), **shapes}.items():
+        kinds = "U" if k in ("labels", "targets") else "fiub"
+        if tr[k].shape != shape or tr[k].dtype.kind not in kinds:
             raise ParamError(f"{path}: array {k!r} has shape {tr[k].shape} and type {tr[k].dtype}, not those of a "
                              "traces.npz of tdyn fit")
     return tr

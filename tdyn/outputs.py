@@ -26,6 +26,7 @@ import fcntl
 import fnmatch
 import os
 import shutil
+import time
 from pathlib import Path
 
 from tdyn.params import ParamError
@@ -136,6 +137,18 @@ def _make_parents(folder: Path, out) -> list[Path]:
     return made
 
 
+def _try_lock(fd: int, tries: int = 3) -> bool:
+    """flock(fd) exclusively, a few tries apart (check's brief shared lock must not refuse a job)."""
+    for i in range(tries):
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            if i + 1 < tries:
+                time.sleep(0.05)
+    return False
+
+
 @contextlib.contextmanager
 def locked(target: Path, out):
     """Hold target's lock (.NAME.lock, flock) for the body; OutputError when another job holds it."""
@@ -145,13 +158,11 @@ def locked(target: Path, out):
             fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as err:
             raise OutputError(f"{out}: cannot write in {target.parent}: {err.strerror}") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+        if not _try_lock(fd):
             pid = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
             os.close(fd)
             raise OutputError(f"{out}: another tdyn job (pid {pid}) is writing this folder; wait for it to "
-                              "finish or choose another folder") from None
+                              "finish or choose another folder")
         if path.exists() and os.path.samestat(os.fstat(fd), os.stat(path)):
             break
         os.close(fd)  # the holder removed the file between our open and lock: open the new one

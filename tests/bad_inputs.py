@@ -10,9 +10,12 @@ on stdout, and leave the folder as it was (tests/test_bad_inputs.py).
 
 from __future__ import annotations
 
+import io
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 GOOD = ROOT / "tests" / "data" / "good_tiny"
@@ -81,6 +84,16 @@ FIT_OK = {"parameters": {"ground.K_m": {"estimate": 0.018, "stderr": 1e-4, "ci95
 
 def fit_json(**changes) -> str:
     return json.dumps({**FIT_OK, **changes})
+
+
+def traces(**changes) -> bytes:
+    """traces.npz of one channel, two runs, three steps, with arrays changed (None: left out)."""
+    arrays = {"t": np.arange(3.0), "measured": np.zeros((1, 2, 3)), "model": np.zeros((1, 2, 3)),
+              "mask": np.ones((1, 2, 3)), "labels": np.array(["a", "b"]), "targets": np.array(["front_axle_torque_Nm"])}
+    arrays.update(changes)
+    buf = io.BytesIO()
+    np.savez(buf, **{k: v for k, v in arrays.items() if v is not None})
+    return buf.getvalue()
 
 
 def _c(id, argv, words, files=None):
@@ -191,6 +204,10 @@ SWEEP = [
     _c("sweep --out a file", ("sweep", V, "--grid", "body.cog_x_m=1,2", "--out", "o"), ["--out o", "is a file"], {"o": "x"}),
     _c("sweep --set 400 digits", ("sweep", V, "--grid", "body.cog_x_m=1,2", "--set", f"tire.eta_r={BIG}", "--out", "o"),
        ["tire.eta_r", "does not fit a float"]),
+    _c("sweep unknown output", ("sweep", V, "--steady", "--grid", "body.cog_x_m=1,2", "--outputs", "nope", "--out", "o"),
+       ["--outputs nope", "not a scalar output"]),
+    _c("sweep steady on mjx", ("sweep", V, "--steady", "--backend", "mjx", "--grid", "body.cog_x_m=1,2", "--out", "o"),
+       ["--steady", "mjx"]),
     _c("sweep vehicle binary", ("sweep", "v.toml", "--grid", "body.cog_x_m=1,2", "--out", "o"), ["binary"],
        {"v.toml": b"\x00\x01"}),
 ]
@@ -301,6 +318,16 @@ CHECK = [
        {"tiny/straight.csv": b"\xef\xbb\xbf" + STRAIGHT.replace("vehicle_speed_mps", "time_s").encode()}),
     _c("csv unit hint", check(), ["missing column 'front_axle_torque_Nm'", "front_axle_torque_kNm"],
        straight(STRAIGHT.replace("front_axle_torque_Nm", "front_axle_torque_kNm"))),
+    _c("steady unknown condition", check(P2), ["lor_sweep.csv", "body.cog_z_m"], paper("lor_sweep.csv", "body.cog_x_m", "body.cog_z_m")),
+    _c("steady condition out of range", check(P2), ["lor_sweep.csv", "'body.cog_x_m', line 2", "outside the valid range"],
+       paper("lor_sweep.csv", "0.84", "84.0")),
+    _c("steady without a target", check(P2), ["block.csv", "needs a target column"],
+       paper("block.csv", "front_axle_torque_Nm", "front_torque")),
+    _c("steady misnamed column", check(P2), ["block.csv", "column 'added_kg'", "unknown vehicle field"],
+       paper("block.csv", "added_mass_kg", "added_kg")),
+    _c("steady and time series mixed", check(P2), ["mixes steady and time-series runs"],
+       {**paper("dataset.toml", 'file = "block.csv"\nprotocol = "steady"', 'file = "s.csv"\nprotocol = "straight"'),
+        f"{P2}/s.csv": STRAIGHT}),
     _c("csv text number", check(), ["straight.csv", "'front_axle_torque_Nm', line 3", "not a number"], straight(STRAIGHT.replace("130.5244", "abc"))),
 ]
 
@@ -370,6 +397,12 @@ REPORT = [
     _c("report 5000 digits", report(), ["fit.json", "not valid JSON", "4300 digits"], {"r/fit.json": fit_json(cost=0)[:-1] + f', "x": {HUGE}}}'}),
     _c("report traces damaged", report(), ["traces.npz", "cannot be read as .npz"], {"r/fit.json": fit_json(), "r/traces.npz": b"PK\x03\x04xx"}),
     _c("report traces empty", report(), ["traces.npz"], {"r/fit.json": fit_json(), "r/traces.npz": b""}),
+    _c("report traces lack labels", report(), ["traces.npz", "no array 'labels'"],
+       {"r/fit.json": fit_json(), "r/traces.npz": traces(labels=None)}),
+    _c("report traces of other shapes", report(), ["traces.npz", "array 'model' has shape (2, 2, 3)"],
+       {"r/fit.json": fit_json(), "r/traces.npz": traces(model=np.zeros((2, 2, 3)))}),
+    _c("report traces of text", report(), ["traces.npz", "array 'measured'"],
+       {"r/fit.json": fit_json(), "r/traces.npz": traces(measured=np.full((1, 2, 3), "x"))}),
 ]
 
 CASES = SIMULATE + OUT + SWEEP + STUDY + SYNTH + CHECK + FIT + REPORT

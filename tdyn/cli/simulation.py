@@ -108,7 +108,8 @@ def cmd_sweep(args) -> int:
         print(f"tdyn: {summary['failed_points']} of {result.n} design points did not converge or are non-finite "
               "(kept in the table; see steady_converged)", file=sys.stderr)
         return 1
-    print(f"wrote {args.out}/ ({', '.join(made)}, summary.json, figures)")
+    if jax.process_index() == 0:
+        print(f"wrote {args.out}/ ({', '.join(made)}, summary.json, figures)")
     return 0
 
 
