@@ -148,3 +148,22 @@ def test_a_valid_fit_json_without_traces_is_reported(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     rc, stdout, stderr = run_cli(["report", "r"])
     assert rc == 0 and "ground.K_m" in stdout, stderr
+
+
+@pytest.mark.parametrize("raised, rc, words", [
+    (OSError(28, "No space left on device", "out/timeseries.csv"), 2, "tdyn: error: out/timeseries.csv: No space left"),
+    (MemoryError("Unable to allocate 3.6 TiB"), 2, "tdyn: error: out of memory (Unable to allocate 3.6 TiB)"),
+    (RuntimeError("a bug\nover two lines"), 3, "tdyn: internal error: RuntimeError: a bug over two lines"),
+    (KeyboardInterrupt(), 130, "tdyn: interrupted"),
+])
+def test_what_the_input_did_not_cause_is_one_line_too(monkeypatch, raised, rc, words):
+    def fail(args):
+        raise raised
+
+    monkeypatch.setattr(cli.identification, "cmd_check", fail)
+    code, stdout, stderr = run_cli(["check", "tiny"])
+    assert code == rc and stderr.splitlines() == [stderr.strip()] and stderr.startswith(words), stderr
+    if rc == 3:
+        monkeypatch.setenv("TDYN_TRACEBACK", "1")
+        with pytest.raises(RuntimeError):
+            cli.main(["check", "tiny"])

@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _dispatch(args)
     except (ParamError, CliError, OSError, MemoryError) as err:
-        print(f"tdyn: error: {_refusal(err)}", file=sys.stderr)
+        print(f"tdyn: error: {' '.join(_refusal(err).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("tdyn: interrupted", file=sys.stderr)
@@ -95,6 +95,6 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as err:  # a bug: one line, unless TDYN_TRACEBACK asks for the traceback
         if os.environ.get("TDYN_TRACEBACK"):
             raise
-        print(f"tdyn: internal error: {type(err).__name__}: {str(err)[:300]} (a bug in tdyn; set "
-              "TDYN_TRACEBACK=1 for the traceback and report it)", file=sys.stderr)
+        print(f"tdyn: internal error: {type(err).__name__}: {' '.join(str(err).split())[:300]} (a bug in tdyn; "
+              "set TDYN_TRACEBACK=1 for the traceback and report it)", file=sys.stderr)
         return INTERNAL_ERROR
