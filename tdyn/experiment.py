@@ -9,8 +9,10 @@ become inputs (scenario.py), which roll out on a backend (tdyn.backend) or fix a
     experiment.write("out/fws", params, run, outputs, summary, experiment.label("ewh35", params, run, model))
 
 Errors are ParamError naming the Protocol field at fault (argument "protocol", "radius_m",
-"distance_m", "duration_s", "steady"; by_name adds "terrain"). A run from rest on the hydrostatic drive
-follows the seed study's test procedure unless its Protocol says otherwise (docs/model.md section 11.1).
+"distance_m", "duration_s", "steady"; by_name adds "terrain"); a rollout shorter than two steps, or
+one that would not fit the memory limit (tdyn.limits), is refused before its inputs are made. A run
+from rest on the hydrostatic drive follows the seed study's test procedure unless its Protocol says
+otherwise (docs/model.md section 11.1).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import jax
 import numpy as np
 
 from tdyn import backend as backends
-from tdyn import files, hydraulics, plots, scenario, steady, steering
+from tdyn import files, hydraulics, limits, plots, scenario, steady, steering
 from tdyn.params import ParamError, VehicleParams
 from tdyn.simulate import lateral_deviation
 
@@ -160,6 +162,11 @@ def build(params: VehicleParams, protocol: Protocol, backend: backends.Backend =
         inputs = scenario.steering_cycle(dt, steer, p.carrier_speed_rad_s, p.pedal, idle_s=c.idle_s, start_s=c.start_s)
         return Run(p, steer, constant, inputs, inputs.grade_rad.shape[0] * dt)
     duration = _duration(params, p, constant)
+    if p.distance_m is None:
+        limits.check_steps(duration, dt, limits.ROLLOUT_BYTES_PER_STEP, "duration_s")
+    else:
+        limits.check_steps(duration, dt, limits.ROLLOUT_BYTES_PER_STEP, "distance_m",
+                           f"= {p.distance_m:g} m (a run of {duration:g} s)")
     idle_s, ramp_s = start_phase(params, p)
     if duration <= idle_s:
         raise ParamError(f"{duration:g} s ends in the idle phase ({idle_s:g} s at rest before the command ramps in); "
