@@ -266,17 +266,21 @@ def test_steady_state_agrees_with_the_end_of_a_long_rollout_and_halving_dt(stead
 
 def test_gradients_through_shift_relief_and_governor_match_central_differences():
     """d(outputs)/d(hydraulic parameters) from the steady state with the motor large (shift), at a
-    stall-level pressure (relief, cut-off) and through the governor droop, against central FD."""
+    stall-level pressure (relief, cut-off) and through the governor droop, against central FD. With
+    the no-spin demand width at 1e-4: at the default 1e-5 the steady solver does not find the stall
+    point (7.5 % slip, creeping back at 6.5 mm/s, 445 bar in a rollout) from its zero-slip guess and
+    says so (steady_converged = 0), a limitation docs/model.md section 3.8 states."""
     names = ("hydraulics.engine_droop", "hydraulics.motor_shift_up_Pa", "hydraulics.relief_Pa", "ground.K_m")
+    stall = tdyn.set_field(P, "driveline.demand_slip_width", 1e-4)
 
     def f(x, u):
-        q = P
+        q = stall
         for n, v in zip(names, x):
             q = tdyn.set_field(q, n, v)
         o = tdyn.steady_state(q, u)[1]
         return jnp.stack([o["front_axle_torque_Nm"], o["pressure_Pa"] / 1e5, o["engine_speed_rpm"]])
 
-    x0 = jnp.stack([tdyn.get_field(P, n) for n in names])
+    x0 = jnp.stack([tdyn.get_field(stall, n) for n in names])
     for u in (WORK, scenario.constant(pedal=1.0, grade_rad=math.atan(0.2))):
         jac = np.asarray(jax.jacfwd(f)(x0, u))
         assert np.all(np.isfinite(jac))
