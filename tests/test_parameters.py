@@ -1,5 +1,7 @@
 """Free parameters: transforms, bounds, priors, multistart samples (identify/parameters.py)."""
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,7 +22,10 @@ def test_default_bounds_are_the_class_ranges():
 
 
 def test_transform_round_trip_and_derivative():
-    free = prm.parse_free(["ground.K_m", "ground.f_r=0.0:inf", "body.cog_y_m=-inf:inf"])
+    # parse_free keeps bounds inside each field's valid range (all finite); a library caller may
+    # still give half-open or open bounds, which take the log and identity transforms.
+    free = (*prm.parse_free(["ground.K_m"]), prm.Free("ground.f_r", 0.0, math.inf),
+            prm.Free("body.cog_y_m", -math.inf, math.inf))
     assert [f.transform for f in free] == ["logit", "log", "none"]
     theta = np.array([0.0123, 0.031, -0.07])
     u = prm.to_u(free, theta)
