@@ -1,4 +1,4 @@
-"""Brush tire on hard ground (docs/model.md section 3.2.1): the tread and carcass in series with the
+"""Brush tire on hard ground (docs/model.md section 3.2.5): the tread and carcass in series with the
 ground's shear, saturating at the patch's shear strength.
 
 References: Pacejka, Tire and Vehicle Dynamics (3rd ed., 2012), ch. 3 (the brush model, parabolic
@@ -34,12 +34,14 @@ def tread_stiffness(tire: TireParams, W):
     return C, tire.lateral_stiffness_ratio * C
 
 
-def slip_stiffness(tire: TireParams, ground: GroundParams, c: Contact):
+def slip_stiffness(tire: TireParams, ground: GroundParams, c: Contact, F_max=None):
     """Slip stiffnesses (C_x, C_y) of the tire on the ground [N per unit slip]: the tread and carcass
     in series with the ground shear, 1/C = 1/C_t + 1/C_g, C_g = F_max X / (2K) the small-slip
-    stiffness of the Janosi-Hanamoto shear over the patch (ground.shear_force)."""
+    stiffness of the Janosi-Hanamoto shear over the patch (ground.shear_force). F_max: the patch's
+    shear strength where the caller has it (ground.max_traction otherwise)."""
     C_tx, C_ty = tread_stiffness(tire, c.W)
-    C_g = gr.max_traction(ground, c) * c.X / (2.0 * ground.K_m)
+    F_max = gr.max_traction(ground, c) if F_max is None else F_max
+    C_g = F_max * c.X / (2.0 * ground.K_m)
     series = lambda C_t: smooth.safe_div(C_t * C_g, C_t + C_g)
     return series(C_tx), series(C_ty)
 
@@ -64,8 +66,8 @@ def shear_force(tire: TireParams, ground: GroundParams, c: Contact, sx, sy):
     F_max = c X Y + W tan(phi) the patch's shear strength (ground.max_traction). Zero slip gives zero
     force; small slip gives (C_x sx, C_y sy); full slip gives F_max along the stiffness-weighted slip.
     """
-    C_x, C_y = slip_stiffness(tire, ground, c)
     F_max = gr.max_traction(ground, c)
+    C_x, C_y = slip_stiffness(tire, ground, c, F_max)
     fx, fy = C_x * sx, C_y * sy
     loaded = F_max > LIFTED_N
     F_s = jnp.where(loaded, F_max, 1.0)
