@@ -29,28 +29,14 @@ from tdyn.vehicle import State, derivative
 
 
 def solve_dense(Amat, b):
-    """Solve the small dense system Amat x = b (b [n] or [n, k]) by unrolled Gaussian elimination with
-    partial pivoting.
+    """Solve the small dense system Amat x = b (b [n] or [n, k]) by LU with partial pivoting (LAPACK
+    getrf/getrs on the CPU, the batched kernels on a GPU).
 
-    n is static and small (< 20); unrolled elementwise code vectorises under vmap, where batched
-    LAPACK calls on the CPU run one tiny matrix at a time.
+    One call factorises once for every column of b. Gaussian elimination unrolled in the traced
+    program, the earlier implementation, added a third to the step's program and its compile time
+    (docs/model.md section 3.7 gives the figures); the results agree to rounding.
     """
-    n = b.shape[0]
-    B = b.reshape(n, -1)
-    M = jnp.concatenate([Amat, B], axis=1)
-    for k in range(n):
-        col = jnp.abs(M[k:, k])
-        p = k + jnp.argmax(col)
-        rows = jnp.arange(n)
-        perm = jnp.where(rows == k, p, jnp.where(rows == p, k, rows))
-        M = M[perm]
-        pivot = M[k, k]
-        factors = M[k + 1:, k] / pivot
-        M = M.at[k + 1:].add(-factors[:, None] * M[k][None, :])
-    x = jnp.zeros_like(B)
-    for k in reversed(range(n)):
-        x = x.at[k].set((M[k, n:] - M[k, k + 1:n] @ x[k + 1:]) / M[k, k])
-    return x.reshape(b.shape)
+    return jnp.linalg.solve(Amat, b)
 
 
 def _rates(params: VehicleParams, pose, z, inputs: Inputs, unravel):

@@ -96,7 +96,7 @@ def solve(f, z0, newton_iterations=NEWTON_ITERATIONS, ptc_iterations=PTC_ITERATI
         dz = solve_dense(jnp.where(ptc, eye / dt, 0.0) - J, r)
         cand = z[None, :] + STEP_LENGTHS[:, None] * dz[None, :]
         rates = jax.vmap(f)(cand)
-        simplified = jax.vmap(lambda rc: solve_dense(J, -rc))(rates)
+        simplified = solve_dense(J, -rates.T).T
         shrink = jnp.sum(simplified * simplified, axis=1) < jnp.sum(dz * dz) * (1.0 - STEP_LENGTHS / 4.0) ** 2
         pick = jnp.where(jnp.any(shrink), jnp.argmax(shrink), STEP_LENGTHS.shape[0] - 1)
         norm_new = _rate_norm(cand[0], rates[0])
@@ -124,10 +124,9 @@ def solve(f, z0, newton_iterations=NEWTON_ITERATIONS, ptc_iterations=PTC_ITERATI
 
 
 def _tangent_solve(g, y):
-    """Solve the linear system g(x) = y of the implicit-function theorem, (df/dz) x = y. By the same
-    unrolled elimination as the Newton steps (simulate.solve_dense): under vmap it vectorises, and its
-    bits do not depend on the batch size (batched LAPACK calls' did, in the last bit). A
-    custom_linear_solve, so reverse mode transposes it as the solve with the transposed matrix."""
+    """Solve the linear system g(x) = y of the implicit-function theorem, (df/dz) x = y, by the same
+    LU solve as the Newton steps (simulate.solve_dense). A custom_linear_solve, so reverse mode
+    transposes it as the solve with the transposed matrix."""
     J = jax.jacfwd(g)(jnp.zeros_like(y))
     return jax.lax.custom_linear_solve(g, y, solve=lambda _, b: solve_dense(J, b),
                                        transpose_solve=lambda _, b: solve_dense(J.T, b))
