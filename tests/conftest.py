@@ -13,6 +13,9 @@ import pytest
 jax.config.update("jax_enable_x64", True)
 
 ROOT = Path(__file__).resolve().parents[1]
+# One persistent compile cache for the test session's processes: the pytest-xdist workers (pyproject
+# addopts) compile many of the same programs (the reference vehicle's steady state and rollouts).
+jax.config.update("jax_compilation_cache_dir", str(ROOT / ".pytest_cache" / "jax"))
 VEHICLE = ROOT / "data" / "ewh35" / "vehicle.toml"
 BAD_VEHICLES = Path(__file__).resolve().parent / "data" / "bad_vehicles"
 
