@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import shutil
 from pathlib import Path
 
 from tdyn.params import ParamError
@@ -86,6 +87,15 @@ def check(need: float, what: str, argument: str | None = None, error=ParamError)
         amount = size_text(need)
         raise error(f"{what} would need {'' if amount.startswith('more') else 'about '}{amount} of memory; the limit "
                     f"is {size_text(cap)} ({source})", argument)
+
+
+def check_disk(need: float, what: str, folder: Path, argument: str | None = None) -> None:
+    """Refuse (ParamError(detail, argument)) when `need` bytes exceed the free space of the file system
+    that holds `folder` (a streamed output: its size is not bounded by the memory)."""
+    free = shutil.disk_usage(folder).free
+    if need > free:
+        raise ParamError(f"{what} would need about {size_text(need)} of disk; {size_text(free)} is free in {folder}",
+                         argument)
 
 
 def check_file(path: Path, size: int, error=ParamError) -> None:

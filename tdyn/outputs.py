@@ -34,7 +34,7 @@ from tdyn.params import ParamError
 # What each command writes into its folder (fnmatch patterns); `report` redraws a fit's folder.
 OUTPUT_FILES = {
     "simulate": ("timeseries.csv", "summary.json", "*.png"),
-    "sweep": ("table.csv", "table.parquet", "summary.json", "*.png"),
+    "sweep": ("table.csv", "table.parquet", "manifest.json", "summary.json", "*.png"),
     "study": ("*.csv", "*.md", "results.json", "*.png"),
     "fit": ("fit.json", "fitted_vehicle.toml", "traces.npz", "checkpoint.json", "*.png"),
     "synth": ("dataset.toml", "*.csv", "truth.toml", "noise.toml"),
@@ -52,6 +52,12 @@ class OutputError(ParamError):
 def _beside(target: Path, kind: str) -> Path:
     """The hidden sibling of the output folder: .NAME.partial, .NAME.old or .NAME.lock."""
     return target.parent / f".{target.name}.{kind}"
+
+
+def working(out) -> Path:
+    """The working folder `.NAME.partial` of a job writing `out` (where the other processes of a
+    distributed job write, once process 0 has made it with `staged`)."""
+    return _beside(_absolute(out), "partial")
 
 
 def _absolute(out) -> Path:

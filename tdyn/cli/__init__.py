@@ -51,6 +51,7 @@ def _cpu_devices() -> None:
 # folder once its fit.json has been read.
 WRITES = ("simulate", "sweep", "study", "fit", "synth")
 INTERNAL_ERROR = 3  # exit status of a failure that is tdyn's, not the input's
+PROCESS_LOST = 4  # exit status when another process of a distributed job stopped
 
 
 def _refusal(err: Exception) -> str:
@@ -64,13 +65,42 @@ def _refusal(err: Exception) -> str:
     return f"{flag(argument)} {err.detail}" if argument else str(err)
 
 
+def _start_distributed(args) -> None:
+    """Join the distributed job of --distributed (tdyn.distributed.start), the CPU collectives on gloo;
+    the coordinator's flags without --distributed are refused."""
+    import jax
+
+    from tdyn import distributed
+
+    if not getattr(args, "distributed", False):
+        given = [f for f in ("coordinator", "num_processes", "process_id") if getattr(args, f, None) is not None]
+        if given:
+            raise CliError(f"{flag(given[0])} needs --distributed")
+        return
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    distributed.start(args.coordinator, args.num_processes, args.process_id, args.heartbeat_s)
+
+
 def _dispatch(args) -> int:
-    """Check the output folder before anything is computed, then run the command."""
+    """Join a distributed job if asked, check the output folder (process 0, which writes it) before
+    anything is computed, then run the command."""
+    import jax
+
     from tdyn import outputs
 
-    if args.command in WRITES:
+    _start_distributed(args)
+    if args.command in WRITES and jax.process_index() == 0:
         outputs.check(args.out, args.command)
     return args.func(args)
+
+
+def _lost(err: Exception) -> int:
+    """Another process of a distributed job stopped: one line, and out at once, before the runtime's
+    heartbeat ends this process with its own report."""
+    print(f"tdyn: error: {err}; the parts written so far are kept: rerun the same command with --resume",
+          file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    os._exit(PROCESS_LOST)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -84,8 +114,12 @@ def main(argv: list[str] | None = None) -> int:
     # Compiled programs are cached on disk, so a second run of the same job skips the compile.
     jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "tdyn" / "jax"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    from tdyn.distributed import ProcessLost
+
     try:
         return _dispatch(args)
+    except ProcessLost as err:
+        return _lost(err)
     except (ParamError, CliError, OSError, MemoryError) as err:
         print(f"tdyn: error: {' '.join(_refusal(err).split())}", file=sys.stderr)
         return 2

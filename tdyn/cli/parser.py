@@ -54,11 +54,19 @@ scenario.motor_torque_Nm (0). FIELD=start:stop:n is n evenly spaced values, ends
 a list; FIELD=v one value. Every value is checked against the field's range, and the vehicle at
 every corner of the grid.
 
-The points are evaluated in chunks (--chunk points per device, a multiple of 8) by vmap, sharded over
-every device: the CPU cores (exposed as JAX devices) or the GPUs.
+The points are evaluated in parts (--chunk points, a multiple of 8) by vmap, dealt over every device:
+the CPU cores (exposed as JAX devices) or the GPUs; with --distributed over every process of a
+jax.distributed job (docs/model.md section 7.1 has the launch recipes). Each part is written as
+Parquet under DIR's working folder as it finishes, so memory stays flat in the number of points, and
+a killed sweep rerun with --resume evaluates only the missing parts.
+
+  tdyn sweep data/ewh35/vehicle.toml --steady --drive speed --grid body.cog_x_m=0.84:1.96:1000 \
+      --grid ground.K_m=0.008:0.03:1000 --out out/big          10^6 points; after a kill: add --resume
+  tdyn sweep ... --distributed --coordinator localhost:12355 --num-processes 2 --process-id 0 --out out/d
+      (and --process-id 1 in a second shell): two processes on one machine
 
 outputs in DIR: table.csv (one row per design point: the grid values, the outputs, with --grad the
-d(output)/d(field) columns; table.parquet too when pyarrow is installed), summary.json (grid, timing,
+d(output)/d(field) columns), table.parquet (the same), manifest.json, summary.json (grid, timing,
 devices, output ranges, with --grad the fields ranked by how far they move each output over the
 grid) and one figure per output (OUTPUT.png: lines, or a heatmap over two long numeric axes).
 Exit status 1 when some points did not converge or came out non-finite (they stay in the table).
@@ -95,6 +103,20 @@ class Parser(argparse.ArgumentParser):
         if m and m.group(1) in m.group(2):  # our number types name the flag already
             message = m.group(2)
         self.exit(2, f"tdyn: error: {message} (see {self.prog} --help)\n")
+
+
+def distributed_arguments(p: argparse.ArgumentParser) -> None:
+    """--distributed and the coordinator's flags (tdyn.distributed; docs/model.md section 7.1)."""
+    from tdyn import distributed
+
+    p.add_argument("--distributed", action="store_true",
+                   help="join a multi-process job on JAX's distributed runtime (SLURM, Open MPI and Kubernetes "
+                        "launches are detected; or give the three flags below); every process runs this command")
+    p.add_argument("--coordinator", metavar="HOST:PORT", help="with --distributed: process 0's address")
+    p.add_argument("--num-processes", type=count("--num-processes"), metavar="N", help="with --distributed: N processes")
+    p.add_argument("--process-id", type=natural("--process-id"), metavar="I", help="with --distributed: this process, 0..N-1")
+    p.add_argument("--heartbeat-s", type=count("--heartbeat-s"), default=distributed.HEARTBEAT_S, metavar="S",
+                   help=f"with --distributed: a process silent this long is taken for dead (default {distributed.HEARTBEAT_S})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -216,6 +238,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "pip install 'tdyn[mjx]'; about 10x slower per point, one long compile)")
     sw.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a vehicle field for every point, e.g. --set sim.dt_s=0.004 (repeatable)")
+    sw.add_argument("--resume", action="store_true",
+                    help="continue a killed sweep: keep the parts it wrote, evaluate the rest")
+    distributed_arguments(sw)
     sw.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     sw.set_defaults(func=simulation.cmd_sweep)
 

@@ -11,6 +11,8 @@ from pathlib import Path
 from tdyn import reading
 from tdyn.cli.arguments import CliError, model, load
 
+FIGURE_POINTS = 50_000  # larger sweeps skip the figures (their table is read whole to draw them)
+
 
 def _protocol(args):
     """The experiment.Protocol of `tdyn simulate`'s arguments; --direct-start is scenario.DIRECT_START."""
@@ -87,40 +89,50 @@ def cmd_study(args) -> int:
 
 
 def cmd_sweep(args) -> int:
+    """The sweep streamed into the output folder (tdyn.sweep.stream): process 0 makes the working folder,
+    every process writes its parts there, process 0 assembles the table and writes the rest."""
     import jax
 
-    from tdyn import files, outputs, sweep
+    from tdyn import distributed, files, outputs, sweep
 
     params = load(args)
     devices = jax.devices()
     axes = [sweep.parse_grid(g) for g in args.grid]
     prepared = sweep.prepare(params, axes, args.steady, args.protocol, args.outputs, args.grad, args.duration_s,
                              args.distance_m, args.radius_convention, args.chunk, model(args))
-    with outputs.staged(args.out, "sweep") if jax.process_index() == 0 else contextlib.nullcontext() as work:
-        print(f"sweeping {prepared.n} design points ({' x '.join(f'{a.name} [{len(a.values)}]' for a in axes)}), "
-              f"{'steady states' if args.steady else args.protocol + ' rollouts'}"
-              f"{', with sensitivities' if args.grad else ''}, drive {params.driveline.drive}, {args.backend} backend, "
-              f"on {len(devices)} {devices[0].platform} device(s); the first chunk includes the compile",
-              file=sys.stderr, flush=True)
-        result = sweep.evaluate(prepared, devices, progress=True)
-        summary = sweep.summary(result, str(args.vehicle), params.driveline.drive)
-        if work is not None:
-            made = sweep.write(work, result)
-            files.write_json(work / "summary.json", summary)
-            sweep.write_figures(work, result)
+    first = jax.process_index() == 0
+    staged = outputs.staged(args.out, "sweep", resume=args.resume, resumable=True) if first \
+        else contextlib.nullcontext(outputs.working(args.out))
+    with staged as work:
+        if first:
+            print(f"sweeping {prepared.n} design points ({' x '.join(f'{a.name} [{len(a.values)}]' for a in axes)}), "
+                  f"{'steady states' if args.steady else args.protocol + ' rollouts'}"
+                  f"{', with sensitivities' if args.grad else ''}, drive {params.driveline.drive}, {args.backend} "
+                  f"backend, on {len(devices)} {devices[0].platform} device(s) of {jax.process_count()} process(es); "
+                  "the first part includes the compile", file=sys.stderr, flush=True)
+        distributed.barrier("tdyn.sweep.folder")
+        result, totals = sweep.stream(prepared, work, devices, progress=True, resume=args.resume)
+        if not first:
+            print(f"process {jax.process_index()}: wrote its parts in {result.wall_s:.1f} s", file=sys.stderr)
+            return 0
+        summary = sweep.summary(result, str(args.vehicle), params.driveline.drive, totals)
+        files.write_json(work / "summary.json", summary)
+        if result.n <= FIGURE_POINTS:
+            sweep.write_figures(work, sweep.read_table(work, result))
     _print_sweep(result, summary)
     if summary["failed_points"]:
         print(f"tdyn: {summary['failed_points']} of {result.n} design points did not converge or are non-finite "
               "(kept in the table; see steady_converged)", file=sys.stderr)
         return 1
-    if jax.process_index() == 0:
-        print(f"wrote {args.out}/ ({', '.join(made)}, summary.json, figures)")
+    print(f"wrote {args.out}/ (table.csv, table.parquet, manifest.json, summary.json"
+          f"{', figures' if result.n <= FIGURE_POINTS else ''})")
     return 0
 
 
 def _print_sweep(result, summary) -> None:
-    print(f"{result.n} design points in {result.wall_s:.1f} s ({result.n / result.wall_s:.3g} points/s, compile "
-          f"included) on {result.devices} device(s), chunks of {result.chunk} ({result.chunk // result.devices} per device)")
+    print(f"{result.n} design points in {result.wall_s:.1f} s ({result.n / result.wall_s:.3g} points/s, "
+          f"{1e6 * result.wall_s / result.n:.3g} us per point, compile included) on {result.devices} device(s) of "
+          f"{result.processes} process(es), chunks of {result.chunk} ({result.chunk // result.devices} per device)")
     print(f"  {'output':<24} {'min':>12} {'max':>12}")
     for k, (lo, hi) in summary["ranges"].items():
         print(f"  {k:<24} {lo:12.5g} {hi:12.5g}")

@@ -134,12 +134,18 @@ def check_size(axes: list[Axis], columns: int) -> None:
                  f"{' x '.join(str(len(a.values)) for a in axes)} = {n:.3g} design points", "grid")
 
 
-def points(axes: list[Axis]) -> dict[str, np.ndarray]:
-    """The Cartesian product of the axes, first axis slowest: {name: values [n]}."""
+def check_names(axes: list[Axis]) -> None:
+    """Refuse a field given twice."""
     names = [a.name for a in axes]
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
         raise ParamError(f"{dup}: given twice", "grid")
+
+
+def points(axes: list[Axis]) -> dict[str, np.ndarray]:
+    """The Cartesian product of the axes, first axis slowest: {name: values [n]} (small grids: a
+    sweep's points come from tdyn.sweep.layout part by part)."""
+    check_names(axes)
     rows = list(itertools.product(*(a.values for a in axes)))
     return {a.name: np.array([r[i] for r in rows], dtype=object if not a.numeric else float)
             for i, a in enumerate(axes)}
