@@ -11,6 +11,8 @@
     synth         synthetic campaigns with a documented noise model
     report        fit.json, the fitted vehicle TOML, plots, the summary table
     job           the fit end to end, as `tdyn fit` runs it: `identify.fit(folder, out, FitConfig(...))`
+    spread        fits over the processes of a jax.distributed job: a multistart fit's starts in blocks
+                  (`fit_multistart`), a fleet of datasets into one folder each (`fit_fleet`)
 
 The global JAX configuration (float64, CPU device count) is the caller's: the `tdyn` entry point
 sets it; in a notebook call `jax.config.update("jax_enable_x64", True)` first.
@@ -24,7 +26,8 @@ from tdyn.identify.job import FitConfig, fit, prepare
 from tdyn.identify.optimize import Options, ResumeError
 from tdyn.identify.parameters import FreeError
 from tdyn.identify.report import load as load_fit
+from tdyn.identify.spread import fit_fleet, fit_multistart
 from tdyn.identify.synth import SynthError, synthesize
 
 __all__ = ["DatasetError", "FitConfig", "FitState", "FreeError", "Options", "ResumeError", "SynthError",
-           "describe_dataset", "fit", "load_dataset", "load_fit", "prepare", "synthesize"]
+           "describe_dataset", "fit", "fit_fleet", "fit_multistart", "load_dataset", "load_fit", "prepare", "synthesize"]

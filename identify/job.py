@@ -125,21 +125,34 @@ def fit(folder, out, config: FitConfig = FitConfig(), resume: bool = False, prog
 
 def _run(problem, X0, config: FitConfig, work: Path, resume: bool, progress: bool, t0: float) -> dict:
     """The fit itself: optimise with a checkpoint per iteration, analyse the best optimum, write the files."""
+    state, r, J, y = optimize_starts(problem, X0, config, work / CHECKPOINT, resume, progress)
+    best = int(np.argmin(state.cost))
+    return write_result(problem, X0, config, work, state, (r[best], J[best], y[best]), t0)
+
+
+def optimize_starts(problem, X0, config: FitConfig, checkpoint: Path, resume: bool, progress: bool):
+    """optimize.run from the starts X0 with its progress bar: (state, r, J, y) at the final points."""
     bar = Progress(config.options.max_iterations) if progress else None
     try:
-        state, r, J, y = optimize.run(problem, X0, config.options, work / CHECKPOINT, resume, bar)
+        return optimize.run(problem, X0, config.options, checkpoint, resume, bar)
     finally:
         if bar is not None:
             bar.close()
+
+
+def write_result(problem, X0, config: FitConfig, work: Path, state, best_linearisation, t0: float) -> dict:
+    """Analyse the best start's optimum (its residuals, Jacobian and model channels) and write fit.json,
+    fitted_vehicle.toml, traces.npz and the plots into work; returns fit.json's content."""
+    r, J, y = best_linearisation
     P = problem.n_phys
     theta = np.asarray(parameters.to_theta(problem.static.free, state.x[:, :P]))
     same = optimize.same_optimum(state, theta)
     best = int(np.argmin(state.cost))
-    analysis = uncertainty.analyse(problem, state.x[best], r[best], J[best])
+    analysis = uncertainty.analyse(problem, state.x[best], r, J)
     estimates = {f.name: float(v) for f, v in zip(problem.static.free, analysis["theta"])}
     vehicle_path = Path(config.vehicle or problem.dataset.vehicle)
     files.atomic_write_text(work / "fitted_vehicle.toml", report.fitted_vehicle_toml(vehicle_path, estimates))
-    tr = report.traces(problem, y[best], state.x[best])
+    tr = report.traces(problem, y, state.x[best])
     report.write_traces(work / "traces.npz", tr)
     result = report.fit_json(problem, state, best, analysis, config.options,
                              np.asarray(parameters.to_theta(problem.static.free, X0[:, :P])), same,

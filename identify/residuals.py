@@ -152,7 +152,7 @@ def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True,
                            "time series only")
     entries = _entries(ds, params)
     n_real = len(entries)
-    devices = jax.devices()
+    devices = jax.local_devices()  # under jax.distributed each process fits on its own devices
     entries += [entries[-1]] * (-n_real % len(devices))  # padding: masked out below
     steady_kind = ds.runs[0].steady
     if steady_kind:

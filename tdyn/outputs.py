@@ -36,7 +36,7 @@ OUTPUT_FILES = {
     "simulate": ("timeseries.csv", "summary.json", "*.png"),
     "sweep": ("table.csv", "table.parquet", "manifest.json", "summary.json", "*.png"),
     "study": ("*.csv", "*.md", "results.json", "*.png"),
-    "fit": ("fit.json", "fitted_vehicle.toml", "traces.npz", "checkpoint.json", "*.png"),
+    "fit": ("fit.json", "fitted_vehicle.toml", "traces.npz", "checkpoint*.json", "*.png"),
     "synth": ("dataset.toml", "*.csv", "truth.toml", "noise.toml"),
 }
 TEMPORARY = ".*.tmp"  # an interrupted atomic write (tdyn.files)

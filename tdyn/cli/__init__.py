@@ -90,8 +90,18 @@ def _dispatch(args) -> int:
 
     _start_distributed(args)
     if args.command in WRITES and jax.process_index() == 0:
-        outputs.check(args.out, args.command)
+        for out in _out_folders(args):
+            outputs.check(out, args.command)
     return args.func(args)
+
+
+def _out_folders(args) -> list:
+    """The folders a command writes: --out, or for a fit of several datasets --out/NAME for each."""
+    if args.command == "fit" and len(args.dataset) > 1:
+        from tdyn.identify import spread
+
+        return spread.fleet_folders(args.dataset, args.out)
+    return [args.out]
 
 
 def _lost(err: Exception) -> int:

@@ -28,12 +28,28 @@ def _announcement(problem, X0, config) -> str:
 
 
 def cmd_fit(args) -> int:
-    from tdyn.identify import job, report
+    """One dataset (its starts spread over the processes with --distributed), or a fleet of datasets,
+    each into DIR/NAME, dealt over the processes (tdyn.identify.spread)."""
+    from tdyn.identify import job, report, spread
 
     config = _fit_config(args)
-    problem, X0 = job.prepare(args.dataset, config)
-    announce = lambda p, x: print(_announcement(p, x, config), file=sys.stderr, flush=True)
-    result = job.fit(args.dataset, Path(args.out), config, resume=args.resume, prepared=(problem, X0), announce=announce)
+    if len(args.dataset) > 1:
+        announce = lambda f, p, x: print(f"{f}: {_announcement(p, x, config)}", file=sys.stderr, flush=True)
+        results = spread.fit_fleet(args.dataset, Path(args.out), config, args.resume, announce=announce)
+        for result in results:
+            print(f"{result['dataset']}:\n{report.summary_table(result)}")
+        print(f"fitted {len(results)} of {len(args.dataset)} datasets in this process; wrote {args.out}/NAME/ for each")
+        return 0
+    if args.distributed:
+        announce = lambda p, x: print(_announcement(p, x, config), file=sys.stderr, flush=True)
+        result = spread.fit_multistart(args.dataset[0], Path(args.out), config, args.resume, announce=announce)
+        if result is None:
+            return 0
+    else:
+        problem, X0 = job.prepare(args.dataset[0], config)
+        announce = lambda p, x: print(_announcement(p, x, config), file=sys.stderr, flush=True)
+        result = job.fit(args.dataset[0], Path(args.out), config, resume=args.resume, prepared=(problem, X0),
+                         announce=announce)
     print(report.summary_table(result))
     print(f"done in {result['wall_s']:.1f} s; wrote {args.out}/ (fit.json, fitted_vehicle.toml, plots)")
     return 0

@@ -82,6 +82,10 @@ examples:
   tdyn fit data/ewh35/campaign --multistart 16 --out out/ms     16 starts spread over the bounds
   tdyn fit data/paper2019 --out out/paper     the seed study's published numbers (steady targets)
   tdyn fit data/ewh35/campaign --out results/ --resume          continue a killed fit
+  tdyn fit data/ewh35/campaign --multistart 16 --distributed --out out/ms   (every process): the starts
+      spread over the processes of a jax.distributed job (docs/model.md section 6.8)
+  tdyn fit fleet/truck1 fleet/truck2 fleet/truck3 --out out/fleet     one fit per dataset, out/fleet/truck1/
+      ...; with --distributed the datasets are dealt over the processes
 
 free parameters are dotted vehicle fields, NAME or NAME=LO:HI (default bounds: docs/model.md section 9).
 The default free set is ground.K_m ground.phi_deg ground.f_r tire.k_z_N_per_m tire.eta_r
@@ -249,7 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "on forward-mode Jacobians), with standard errors, 95%% intervals, correlations and "
                                    "an identifiability report.",
                        epilog=EPILOG_FIT, formatter_class=argparse.RawDescriptionHelpFormatter)
-    f.add_argument("dataset", help="dataset folder (dataset.toml + one CSV per run; docs/model.md section 4)")
+    f.add_argument("dataset", nargs="+", help="dataset folder (dataset.toml + one CSV per run; docs/model.md section 4); "
+                   "several: a fleet, each fitted into DIR/NAME (NAME the folder's name)")
     f.add_argument("--free", nargs="+", metavar="FIELD[=LO:HI]", help="free parameters (replaces the default set)")
     f.add_argument("--prior", action="append", default=[], metavar="FIELD=MEAN:SD", help="Gaussian prior on a free field")
     f.add_argument("--multistart", type=count("--multistart"), default=1, metavar="N",
@@ -268,6 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="model of the time-series runs: planar (default) or mjx, the 3D model (slower; needs "
                         "pip install 'tdyn[mjx]')")
     f.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.json")
+    distributed_arguments(f)
     f.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     f.set_defaults(func=identification.cmd_fit)
 
