@@ -79,9 +79,9 @@ def test_a_multistart_fit_over_two_processes_is_the_one_process_fit(fits):
 def test_a_fleet_over_two_processes_fits_each_dataset_into_its_folder(fits):
     base, data, one, two = fits
     finish(one)
-    for name in ("truck1", "truck2"):
-        shutil.copytree(data, base / "fleet-data" / name)
-    folders = [str(base / "fleet-data" / n) for n in ("truck1", "truck2")]
+    for name in ("truck1", "truck2"):  # beside the campaign: its relative vehicle path holds
+        shutil.copytree(data, base / name)
+    folders = [str(base / n) for n in ("truck1", "truck2")]
     results = [finish(p) for p in pair([*folders, *FIT, "--out", str(base / "fleet")], base)]
     assert [r[0] for r in results] == [0, 0], [r[2][-2000:] for r in results]
     reference = fit_json(base / "one")

@@ -107,7 +107,8 @@ def _out_folders(args) -> list:
 def _lost(err: Exception) -> int:
     """Another process of a distributed job stopped: one line, and out at once, before the runtime's
     heartbeat ends this process with its own report."""
-    print(f"tdyn: error: {err}; the parts written so far are kept: rerun the same command with --resume",
+    print(f"tdyn: error: {err}; what was written so far (a sweep's parts, a fit's checkpoints) is kept: rerun the "
+          "same command with --resume",
           file=sys.stderr, flush=True)
     sys.stdout.flush()
     os._exit(PROCESS_LOST)

@@ -70,5 +70,3 @@ def executables(plan: Plan, base_on: dict, tmpl_on: dict, rows: int, n_fields: i
         return {devices[0]: build(devices[0])}
     with ThreadPoolExecutor(len(devices)) as pool:
         return dict(zip(devices, pool.map(build, devices)))
-
-
