@@ -110,12 +110,12 @@ def fit_multistart(folder, out, config: job.FitConfig, resume: bool = False, pro
 
 def fleet_folders(folders, out) -> list[Path]:
     """The output folder of each dataset of a fleet: out/NAME, NAME the dataset folder's name;
-    ParamError (argument "dataset") for two datasets of one name."""
+    ParamError for two datasets of one name."""
     names = [Path(f).resolve().name for f in folders]
-    for n in names:
+    for f, n in zip(folders, names):
         if names.count(n) > 1:
-            raise ParamError(f"two datasets are named {n!r}; each fits into OUT/NAME, so the names must differ",
-                             "dataset")
+            raise ParamError(f"{f}: two datasets are named {n!r}; each fits into {out}/NAME, so the names must "
+                             "differ")
     return [Path(out) / n for n in names]
 
 

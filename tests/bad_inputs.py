@@ -210,6 +210,12 @@ SWEEP = [
        ["--steady", "mjx"]),
     _c("sweep vehicle binary", ("sweep", "v.toml", "--grid", "body.cog_x_m=1,2", "--out", "o"), ["binary"],
        {"v.toml": b"\x00\x01"}),
+    _c("sweep --coordinator alone", ("sweep", V, "--grid", "body.cog_x_m=1,2", "--coordinator", "localhost:1", "--out", "o"),
+       ["--coordinator", "needs --distributed"]),
+    _c("sweep --num-processes 0", ("sweep", V, "--grid", "body.cog_x_m=1,2", "--distributed", "--num-processes", "0",
+                                   "--out", "o"), ["--num-processes", ">= 1"]),
+    _c("sweep --resume of another sweep", ("sweep", V, "--steady", "--grid", "body.cog_x_m=1,2", "--resume", "--out", "o"),
+       ["--resume", "different sweep"], {".o.partial/manifest.json": '{"fingerprint": "0000"}'}),
 ]
 
 P2 = "p2"  # a copy of data/paper2019 made by a case's files
@@ -342,6 +348,7 @@ CHECKPOINT = '{"fingerprint": "0123", "x": [[0.1, '
 
 FIT = [
     _c("--multistart 0", fit("--multistart", "0", "--out", "o"), ["--multistart", ">= 1"]),
+    _c("a fleet of two names", fit("sub/tiny", "--out", "o"), ["two datasets are named 'tiny'"], {"sub/tiny": DIR}),
     _c("--max-iterations -1", fit("--max-iterations", "-1", "--out", "o"), ["--max-iterations", ">= 1"]),
     _c("--max-iterations 0", fit("--max-iterations", "0", "--out", "o"), ["--max-iterations", ">= 1"]),
     _c("adam with two starts", fit("--optimizer", "adam", "--multistart", "2", "--out", "o"), ["--optimizer", "runs one start"]),

@@ -103,15 +103,14 @@ def cmd_sweep(args) -> int:
     first = jax.process_index() == 0
     staged = outputs.staged(args.out, "sweep", resume=args.resume, resumable=True) if first \
         else contextlib.nullcontext(outputs.working(args.out))
+    announce = lambda: print(
+        f"sweeping {prepared.n} design points ({' x '.join(f'{a.name} [{len(a.values)}]' for a in axes)}), "
+        f"{'steady states' if args.steady else args.protocol + ' rollouts'}{', with sensitivities' if args.grad else ''}, "
+        f"drive {params.driveline.drive}, {args.backend} backend, on {len(devices)} {devices[0].platform} device(s) of "
+        f"{jax.process_count()} process(es); the first part includes the compile", file=sys.stderr, flush=True)
     with staged as work:
-        if first:
-            print(f"sweeping {prepared.n} design points ({' x '.join(f'{a.name} [{len(a.values)}]' for a in axes)}), "
-                  f"{'steady states' if args.steady else args.protocol + ' rollouts'}"
-                  f"{', with sensitivities' if args.grad else ''}, drive {params.driveline.drive}, {args.backend} "
-                  f"backend, on {len(devices)} {devices[0].platform} device(s) of {jax.process_count()} process(es); "
-                  "the first part includes the compile", file=sys.stderr, flush=True)
         distributed.barrier("tdyn.sweep.folder")
-        result, totals = sweep.stream(prepared, work, devices, progress=True, resume=args.resume)
+        result, totals = sweep.stream(prepared, work, devices, progress=True, resume=args.resume, announce=announce)
         if not first:
             print(f"process {jax.process_index()}: wrote its parts in {result.wall_s:.1f} s", file=sys.stderr)
             return 0

@@ -223,7 +223,7 @@ def evaluate(sweep: Sweep, devices=None, progress: bool = False) -> Result:
     return _result(sweep, _part_columns(sweep, np.arange(sweep.n), values, sens), devices, t0)
 
 
-def stream(sweep: Sweep, folder, devices=None, progress: bool = False, resume: bool = False):
+def stream(sweep: Sweep, folder, devices=None, progress: bool = False, resume: bool = False, announce=None):
     """Evaluate a prepared sweep into the folder (docs/model.md section 7.1): every process writes the
     parts its devices own as Parquet (tdyn.sweep.store), skipping those a killed run left when resume;
     then process 0 assembles table.csv and table.parquet, block by block. Memory stays flat in the
@@ -231,7 +231,7 @@ def stream(sweep: Sweep, folder, devices=None, progress: bool = False, resume: b
     file system across hosts), after process 0 has made it. Returns (Result with empty columns,
     Totals) on process 0, (Result, None) on the others; ParamError (argument "grid") when the table
     would not fit the disk, ("resume") for a folder of another sweep; distributed.ProcessLost when a
-    process of the job stops."""
+    process of the job stops. announce(): called on process 0 once those checks have passed."""
     t0 = time.perf_counter()
     folder = Path(folder)
     devices = list(devices if devices is not None else jax.devices())
@@ -240,6 +240,8 @@ def stream(sweep: Sweep, folder, devices=None, progress: bool = False, resume: b
                       f"{sweep.n:.3g} design points", folder, "grid")
     if jax.process_index() == 0:
         store.begin(folder, sweep, resume)
+        if announce is not None:
+            announce()
     distributed.barrier("tdyn.sweep.begin")
     done = store.finished(folder, sweep.layout) if resume else set()
     owned = [p for p in range(sweep.layout.parts) if dev.owner(devices, p).process_index == jax.process_index()]
