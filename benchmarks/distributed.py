@@ -2,7 +2,7 @@
 and points/s against the number of processes of a `jax.distributed` job on this machine.
 
     python benchmarks/distributed.py [--points 100000,1000000] [--scaling-points 200000]
-                                     [--processes 1,2] [--quick] [--json FILE]
+                                     [--processes 1,2] [--repeat 2] [--quick] [--json FILE]
 
 - memory: `tdyn sweep --steady --drive speed` over body.cog_x_m x ground.K_m (1000 K values, the
   cog axis as long as the count asks) streamed into its folder, one run per point count, each in its
@@ -12,8 +12,9 @@ and points/s against the number of processes of a `jax.distributed` job on this 
 - scaling: the --scaling-points sweep by 1 process on one device, then by P local processes of one
   job (one CPU device each, `--distributed` with a localhost coordinator) for each P of --processes,
   and by one process on P devices (the local sharding) beside it; points/s from launch to exit of the
-  job, and the speed-up against one process. Every run first finds its program in the compile cache
-  (a one-part warm-up sweep compiles it), so the figures are evaluation, table and start-up.
+  job (the shortest of --repeat runs), and the speed-up against one process.
+Every measured run finds its program in the compile cache (a one-part warm-up sweep compiles it
+first), so the figures are evaluation, table and start-up, without the compile's time and memory.
 
 Timings are wall clock on a machine that may be shared: the report gives the load average before and
 after. Prints a markdown report; --json writes the rows.
@@ -46,6 +47,7 @@ def parse_args(argv=None):
     ap.add_argument("--points", default="100000,1000000", help="point counts of the memory runs (default 1e5,1e6)")
     ap.add_argument("--scaling-points", type=int, default=200_000, help="points of the scaling runs (default 2e5)")
     ap.add_argument("--processes", default="1,2", help="process counts of the scaling runs (default 1,2)")
+    ap.add_argument("--repeat", type=int, default=2, help="scaling runs per job, the shortest reported (default 2)")
     ap.add_argument("--quick", action="store_true", help="a smoke run: 1e4 and 1e5 points, 2e4 for the scaling")
     ap.add_argument("--json", help="also write the rows to this file")
     args = ap.parse_args(argv)
@@ -84,7 +86,15 @@ def wait(proc: subprocess.Popen) -> int:
     return usage.ru_maxrss * 1024
 
 
+def warm(scratch: Path, devices: int | None) -> None:
+    """Compile the sweep's program into the compile cache (a one-part sweep), so the measured runs load
+    it: the compile's own peak memory and time stay out of the figures."""
+    wait(launch(command(CHUNK, scratch / "warm"), devices))
+    shutil.rmtree(scratch / "warm")
+
+
 def memory_runs(points: list[int], scratch: Path) -> list[dict]:
+    warm(scratch, None)
     rows = []
     for n in points:
         out = scratch / f"memory{n}"
@@ -105,8 +115,13 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def job(points: int, out: Path, processes: int, devices_each: int) -> float:
-    """Wall seconds of one sweep job: `processes` local processes of devices_each CPU devices."""
+def job(points: int, out: Path, processes: int, devices_each: int, repeat: int) -> float:
+    """Wall seconds of one sweep job, `processes` local processes of devices_each CPU devices: the
+    shortest of `repeat` runs (the machine may be shared)."""
+    return min(_job(points, out, processes, devices_each) for _ in range(repeat))
+
+
+def _job(points: int, out: Path, processes: int, devices_each: int) -> float:
     t0 = time.perf_counter()
     if processes == 1:
         wait(launch(command(points, out), devices_each))
@@ -121,15 +136,14 @@ def job(points: int, out: Path, processes: int, devices_each: int) -> float:
     return wall
 
 
-def scaling_runs(points: int, processes: list[int], scratch: Path) -> list[dict]:
-    wait(launch(command(CHUNK, scratch / "warm"), 1))  # the program into the compile cache
-    shutil.rmtree(scratch / "warm")
-    base = job(points, scratch / "base", 1, 1)
+def scaling_runs(points: int, processes: list[int], scratch: Path, repeat: int) -> list[dict]:
+    warm(scratch, 1)
+    base = job(points, scratch / "base", 1, 1, repeat)
     rows = [{"job": "1 process, 1 device", "processes": 1, "devices": 1, "wall_s": base, "points_per_s": points / base,
              "speedup": 1.0}]
     for P in (p for p in processes if p > 1):
         for label, procs, each in ((f"{P} processes, 1 device each", P, 1), (f"1 process, {P} devices", 1, P)):
-            wall = job(points, scratch / f"p{procs}d{each}", procs, each)
+            wall = job(points, scratch / f"p{procs}d{each}", procs, each, repeat)
             rows.append({"job": label, "processes": procs, "devices": procs * each, "wall_s": wall,
                          "points_per_s": points / wall, "speedup": base / wall})
     return rows
@@ -145,7 +159,8 @@ def report(memory: list[dict], scaling: list[dict], scaling_points: int, meta: d
     ratio = memory[-1]["peak_rss_MiB"] / memory[0]["peak_rss_MiB"]
     lines += ["", f"peak RSS at {memory[-1]['points']:.3g} points / at {memory[0]['points']:.3g}: **{ratio:.3f}** "
               f"({'within' if abs(ratio - 1) <= 0.10 else 'NOT within'} 10 %)", "",
-              f"Scaling ({scaling_points:.3g} steady points, launch to exit, compile cached):", "",
+              f"Scaling ({scaling_points:.3g} steady points, launch to exit, compile cached, the shortest of "
+              f"{meta['repeat']} runs):", "",
               "| job | devices | wall [s] | points/s | speed-up |", "|---|---|---|---|---|"]
     lines += [f"| {r['job']} | {r['devices']} | {r['wall_s']:.1f} | {r['points_per_s']:.3g} | {r['speedup']:.2f}x |"
               for r in scaling]
@@ -155,10 +170,10 @@ def report(memory: list[dict], scaling: list[dict], scaling_points: int, meta: d
 def main(argv=None) -> int:
     args = parse_args(argv)
     meta = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "cpu": cpu_name(),
-            "cpus": os.cpu_count(), "tdyn": git_revision(), "load_before": os.getloadavg()[0]}
+            "cpus": os.cpu_count(), "tdyn": git_revision(), "load_before": os.getloadavg()[0], "repeat": args.repeat}
     with tempfile.TemporaryDirectory(prefix="tdyn-distributed-") as tmp:
         memory = memory_runs(args.points, Path(tmp))
-        scaling = scaling_runs(args.scaling_points, args.processes, Path(tmp))
+        scaling = scaling_runs(args.scaling_points, args.processes, Path(tmp), args.repeat)
     meta["load_after"] = os.getloadavg()[0]
     print(report(memory, scaling, args.scaling_points, meta))
     if args.json:

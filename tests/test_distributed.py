@@ -1,7 +1,7 @@
 """Scale-out (docs/model.md section 7.1): the layout of a grid into parts, a sweep over two processes of a
 `jax.distributed` job on localhost (CPU, gloo collectives) against one process, bit for bit; a sweep
 killed mid-way and resumed from its parts; a lost process ending the job with one line, the rest
-resumed.
+resumed by one process.
 
 Few compiles: every sweep is the same straight-rollout grid (cheap to compile) on one device per
 process, so after the first compile the processes load the program from the compile cache; the
@@ -122,7 +122,7 @@ def test_two_processes_give_the_one_process_table_bit_for_bit(runs, reference):
     assert "of 2 process(es)" in results[0][1] and "us per point" in results[0][1]
 
 
-# --- kill, refuse a foreign resume, resume ----------------------------------------------------------------
+# --- kill and resume (a foreign manifest's refusal: tests/bad_inputs.py) ----------------------------------------------------------------
 
 
 def test_a_killed_sweep_resumes_from_its_parts_to_the_same_table(reference, tmp_path):
@@ -133,11 +133,6 @@ def test_a_killed_sweep_resumes_from_its_parts_to_the_same_table(reference, tmp_
     proc.wait()
     left = len(parts(out))
     assert 3 <= left < PARTS
-    other = subprocess.run([sys.executable, "-m", "tdyn", "sweep", str(VEHICLE), *GRID[:-1], "body.cog_x_m=1.3:1.6:10",
-                            "--resume", "--out", str(out)], env=ENV, cwd=tmp_path, capture_output=True, text=True,
-                           timeout=TIMEOUT_S)
-    assert other.returncode == 2 and "--resume" in other.stderr and "different sweep" in other.stderr, other.stderr
-    assert len(parts(out)) == left  # the refusal keeps what the killed sweep wrote
     rc, stdout, stderr = finish(start(out, "--resume"))
     assert rc == 0, stderr
     assert (out / "table.csv").read_bytes() == (reference / "table.csv").read_bytes()
