@@ -231,7 +231,8 @@ def _steady(path, header, body):
     return points, conditions, channels
 
 
-def _run(root: Path, where: str, table: dict) -> Run:
+def _run_fields(where: str, table: dict):
+    """(id, protocol, settings, added masses, set fields, where) of a [[run]] table, checked."""
     if not isinstance(table, dict):
         _err(where, "each [[run]] must be a table")
     unknown = set(table) - RUN_KEYS
@@ -268,6 +269,11 @@ def _run(root: Path, where: str, table: dict) -> Run:
     if not isinstance(fields, dict):
         _err(where, "set must be a table of dotted vehicle fields")
     fields = {k: _field_value(f"{where} set", k, v) for k, v in fields.items()}
+    return rid, protocol, settings, added, fields, where
+
+
+def _run(root: Path, where: str, table: dict) -> Run:
+    rid, protocol, settings, added, fields, where = _run_fields(where, table)
     path = reading.inside(root, table["file"], f"{where}: file", DatasetError)
     header, body = reading.read_csv(path, f"the CSV log named by {where}", DatasetError)
     if protocol == "steady":
@@ -297,6 +303,24 @@ def _truth(root: Path, meta_path: Path, name) -> Path | None:
     check_partial(reading.read_toml(path, "a partial vehicle TOML of the true values", DatasetError), str(path),
                   DatasetError)
     return path
+
+
+def programme(path: str | Path) -> list[dict]:
+    """The [[run]] tables of a dataset.toml (a dataset's, or the skeleton `tdyn design` writes) as a
+    programme for synth.synthesize: {id, protocol, the RUN_NUMBERS settings, added_mass}, each checked
+    as `load` checks it (the CSV files need not exist). Time-series protocols only."""
+    meta = reading.read_toml(path, "a dataset.toml with [[run]] tables", DatasetError)
+    runs = meta.get("run", [])
+    if not isinstance(runs, list) or not runs:
+        _err(path, "no runs: a programme needs [[run]] tables (id, file, protocol)")
+    out = []
+    for i, table in enumerate(runs):
+        rid, protocol, settings, added, fields, where = _run_fields(f"{path}: run {i + 1}", table)
+        if protocol == "steady" or fields:
+            _err(where, "a programme to simulate holds time-series runs without [run.set] fields")
+        keep = {k: v for k, v in settings.items() if k in table and k in RUN_NUMBERS}
+        out.append({"id": rid, "protocol": protocol, **keep, "added_mass": [dict(a) for a in added]})
+    return out
 
 
 def load(folder: str | Path) -> Dataset:

@@ -278,6 +278,13 @@ def _evaluate(static: Static, x, arrays: Arrays, with_jacobian: bool = True):
     return r, J, y
 
 
+def jacobian(static: Static, x, arrays: Arrays):
+    """(J [n, K], y [C, R, N]) at one optimiser vector x [K], traceable in x and arrays (experiment
+    design differentiates the information of a run through its settings, docs/model.md section 6.8)."""
+    _, J, y = _evaluate(static, x, arrays)
+    return J, y
+
+
 @functools.partial(jax.jit, static_argnums=(0, 3))
 def _evaluate_many(static: Static, X, arrays: Arrays, with_jacobian: bool):
     return jax.vmap(lambda x: _evaluate(static, x, arrays, with_jacobian))(X)

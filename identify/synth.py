@@ -139,14 +139,20 @@ def _dataset_toml(name, vehicle_rel, provenance, sigma, dt, noise, tables, runs)
     for k, v in noise.items():
         lines.append(f"{k} = {v!r}")
     for t, run in zip(tables, runs):
-        lines += ["", "[[run]]", f'id = "{t["id"]}"', f'file = "{t["id"]}.csv"', f'protocol = "{t["protocol"]}"']
-        keys = [k for k in RUN_NUMBERS if k in run.settings and (run.protocol != "straight" or k not in STEERING_ONLY)]
-        lines += [f"{k} = {run.settings[k]!r}" for k in keys]
-        if run.protocol != "straight":
-            lines.append(f'radius_convention = "{run.settings["radius_convention"]}"')
-        for a in t.get("added_mass", ()):
-            lines += ["[[run.added_mass]]"] + [f"{k} = {v!r}" for k, v in a.items()]
+        lines += run_toml(t["id"], run)
     return "\n".join(lines) + "\n"
+
+
+def run_toml(rid: str, run: Run) -> list[str]:
+    """The [[run]] table of a dataset.toml for run (its protocol settings and added masses), logged in rid.csv."""
+    lines = ["", "[[run]]", f'id = "{rid}"', f'file = "{rid}.csv"', f'protocol = "{run.protocol}"']
+    keys = [k for k in RUN_NUMBERS if k in run.settings and (run.protocol != "straight" or k not in STEERING_ONLY)]
+    lines += [f"{k} = {float(run.settings[k])!r}" for k in keys]
+    if run.protocol != "straight":
+        lines.append(f'radius_convention = "{run.settings["radius_convention"]}"')
+    for a in run.added_mass:
+        lines += ["[[run.added_mass]]"] + [f"{k} = {float(v)!r}" for k, v in a.items()]
+    return lines
 
 
 def _step(rate_hz: float) -> float:
@@ -168,6 +174,10 @@ def synthesize(vehicle: Path, truth: Path, noise: dict, seed: int, out: Path, pr
     dt = _step(rate_hz)
     params = truth_vehicle(vehicle, truth, [*overrides, ("sim.dt_s", dt)])
     tables = [dict(t) for t in programme]
+    ids = [t["id"] for t in tables]
+    twice = sorted({i for i in ids if ids.count(i) > 1})
+    if twice:
+        raise SynthError(f"run id {twice[0]!r} appears twice in the programme; ids must be unique", "programme")
     runs = [_run(t) for t in tables]
     # Every log is as long as the steering cycle: runs are batched at one length anyway.
     cycle = max(residuals.cycle_timeline(r.settings).duration_s for r in runs)

@@ -125,7 +125,13 @@ def analyse(problem, x: np.ndarray, r: np.ndarray, J: np.ndarray) -> dict:
 
 
 def _scales(problem, theta):
-    lo, hi = prm.bounds(problem.static.free)
+    return scales(problem.static.free, theta)
+
+
+def scales(free, theta) -> np.ndarray:
+    """The relative-unit scale of each parameter [P]: |theta_i|, or its bound width when |theta_i| is
+    under 5 % of it (section 6.7; experiment design, section 6.8, uses the same units)."""
+    lo, hi = prm.bounds(free)
     width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
     return np.where(np.abs(theta) > 0.05 * width, np.abs(theta), width)
 
