@@ -44,6 +44,8 @@ STEERING_ONLY = ("radius_m", "straight_s", "steer_ramp_s", "circle_s", "stop_s")
 # The continuous settings that the gradient refinement moves (design.refine); the others are a grid.
 REFINABLE = ("pedal", "carrier_speed_rad_s", "radius_m", "grade_pct", "block_mass_kg", "block_x_m")
 MAX_CANDIDATES = 100_000
+SHORT = {"radius_m": "R", "pedal": "p", "carrier_speed_rad_s": "w", "block_mass_kg": "block", "block_x_m": "x",
+         "block_y_m": "y", "block_h_m": "h"}  # in the generated run ids
 
 
 class CandidateError(ParamError):
@@ -126,7 +128,7 @@ def _run(protocol: str, values: dict, where: str) -> Run:
 def _name(run: Run, varied: list[str]) -> str:
     shown = [k for k in varied if k != "protocol" and not (run.protocol == "straight" and k in STEERING_ONLY)]
     values = {**run.settings, **{k: run.added_mass[-1][f] if run.added_mass else 0.0 for k, f in BLOCK.items()}}
-    return "-".join([run.protocol] + [f"{k.split('_')[0] if k not in BLOCK else k[6:10]}{values[k]:.4g}" for k in shown])
+    return "-".join([run.protocol] + [f"{SHORT.get(k, k.split('_')[0])}{values[k]:.4g}" for k in shown])
 
 
 def family(table: dict, where: str, index: int) -> list[Candidate]:

@@ -16,8 +16,8 @@ when the samples are drawn from a prior):
 
 The greedy choice adds, k times, the candidate that lowers the criterion most; the refinement moves
 the continuous settings of a chosen run inside their ranges by projected gradient steps on the
-criterion (gradient by jax), accepting a step only where the criterion falls. A ridge RIDGE I keeps
-A invertible before the runs determine every parameter.
+criterion (gradient by jax), accepting a step only where the criterion falls. A ridge RIDGE I on A and B (a
+weak prior, sd 1000 in u) keeps C_u finite before the runs determine every parameter.
 """
 
 from __future__ import annotations
@@ -50,10 +50,10 @@ class Criterion:
 
 
 def covariance(A, B):
-    """C_u = A^-1 B A^-1 [..., Q, Q] (jnp), with the ridge on A."""
-    A = A + RIDGE * jnp.eye(A.shape[-1])
-    A_inv = jnp.linalg.inv(A)
-    return A_inv @ B @ A_inv
+    """C_u = A^-1 B A^-1 [..., Q, Q] (jnp), the ridge added to A and B as a weak prior."""
+    ridge = RIDGE * jnp.eye(A.shape[-1])
+    A_inv = jnp.linalg.inv(A + ridge)
+    return A_inv @ (B + ridge) @ A_inv
 
 
 def relative(criterion: Criterion, C_u):

@@ -103,11 +103,11 @@ def _targets(specs, free, scale: np.ndarray) -> np.ndarray:
             coef, _, name = term.strip().rpartition("*")
             name = name.strip()
             if name not in names:
-                raise design.DesignError(f"{spec!r}: {name!r} is not a free parameter (free: {', '.join(names)})", "targets")
+                raise design.DesignError(f"{spec!r}: {name!r} is not a free parameter (free: {', '.join(names)})", "target")
             try:
                 c = float(coef) if coef not in ("", "-") else (-1.0 if coef == "-" else 1.0)
             except ValueError:
-                raise design.DesignError(f"{spec!r}: {coef!r} is not a number (terms are C*NAME)", "targets") from None
+                raise design.DesignError(f"{spec!r}: {coef!r} is not a number (terms are C*NAME)", "target") from None
             row[names.index(name)] += c
         rows.append(row * scale)
     return np.array(rows)
@@ -119,9 +119,9 @@ def prepare(source, candidate_space, config: DesignConfig, fit_dir=None):
     if config.criterion not in design.CRITERIA:
         raise design.DesignError(f"{config.criterion!r}: known: {', '.join(design.CRITERIA)}", "criterion")
     if (config.criterion == "target") != bool(config.targets):
-        raise design.DesignError("names the parameters of the 'target' criterion (and only of it)", "targets")
+        raise design.DesignError("names the parameters of the 'target' criterion (and only of it)", "target")
     if not (math.isfinite(config.dt_s) and 1e-5 <= config.dt_s <= 0.05):
-        raise design.DesignError(f"= {config.dt_s:g} s is outside the valid range of sim.dt_s [1e-05, 0.05]", "dt_s")
+        raise design.DesignError(f"= {config.dt_s:g} s is outside the valid range of sim.dt_s [1e-05, 0.05]", "design_dt_s")
     ds, vehicle = _source(Path(source))
     params = load_vehicle(vehicle)
     fit = fit_file.read_fit(Path(fit_dir) / "fit.json") if fit_dir is not None else None

@@ -52,7 +52,7 @@ def table(res: dict) -> str:
     head = f"{'#':>2}  {'run':<34} {'gain':>9}  " + "  ".join(f"{s:>12}" for s in short)
     lines = [head, "-" * len(head)]
     before = res["before"]["ci95_width"]
-    lines.append(f"{0:>2}  {'(runs already driven)':<34} {'':>9}  " + "  ".join(f"{before[n]:12.4g}" for n in names))
+    lines.append(f"{0:>2}  {'(before: the runs already driven)':<34} {'':>9}  " + "  ".join(f"{before[n]:12.4g}" for n in names))
     for r in res["runs"]:
         lines.append(f"{r['step']:>2}  {r['run'][:34]:<34} {r['gain']:9.4g}  "
                      + "  ".join(f"{r['ci95_width'][n]:12.4g}" for n in names))

@@ -49,7 +49,7 @@ def _cpu_devices() -> None:
 
 # The commands that write a new --out folder (tdyn.outputs.OUTPUT_FILES); `report` redraws a fit's
 # folder once its fit.json has been read.
-WRITES = ("simulate", "sweep", "study", "fit", "synth")
+WRITES = ("simulate", "sweep", "study", "fit", "synth", "design")
 INTERNAL_ERROR = 3  # exit status of a failure that is tdyn's, not the input's
 
 
@@ -76,7 +76,7 @@ def _dispatch(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Run one command; every refusal is one line on stderr with exit status 2 (docs/model.md section 8)."""
     args = build_parser().parse_args(argv)
-    if args.command in ("fit", "sweep"):
+    if args.command in ("fit", "sweep", "design"):
         _cpu_devices()
     import jax
 

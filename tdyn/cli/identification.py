@@ -60,19 +60,22 @@ def _synth_command(args) -> str:
     words += ["--noise", args.noise] if args.noise is not None else []
     words += ["--seed", str(args.seed)]
     words += ["--rate-hz", f"{args.rate_hz:g}"] if args.rate_hz != synth.RATE_HZ else []
+    for item in args.programme:
+        words += ["--programme", item]
     for item in args.set:
         words += ["--set", item]
     return shlex.join([*words, "--record-command", "--out", args.out])
 
 
 def cmd_synth(args) -> int:
-    from tdyn.identify import synth
+    from tdyn.identify import dataset, synth
 
+    programme = [t for path in args.programme for t in dataset.programme(path)] or synth.PROGRAMME
     out = synth.synthesize(Path(args.vehicle), Path(args.truth), synth.read_noise(args.noise), args.seed, Path(args.out),
-                           rate_hz=args.rate_hz, overrides=overrides(args.set),
+                           programme=programme, rate_hz=args.rate_hz, overrides=overrides(args.set),
                            command=_synth_command(args) if args.record_command else "",
                            noise_file=Path(args.noise) if args.noise not in (None, "none") else None)
-    print(f"wrote {out}/ ({len(synth.PROGRAMME)} runs, SYNTHETIC); check it with: tdyn check {out}")
+    print(f"wrote {out}/ ({len(programme)} runs, SYNTHETIC); check it with: tdyn check {out}")
     return 0
 
 
@@ -86,4 +89,23 @@ def cmd_report(args) -> int:
     print(table)
     if traces is not None:
         print(f"redrew the plots in {args.dir}/")
+    return 0
+
+
+def cmd_design(args) -> int:
+    from tdyn.identify import candidates, design_job, design_report
+
+    space = candidates.read(args.candidates) if args.candidates else ()
+    space = tuple(space) + candidates.space([candidates.parse_spec(s) for s in args.candidate], "--candidate") \
+        if args.candidate else space
+    if not space:
+        raise candidates.CandidateError("names no candidates: give --candidates FILE or --candidate SPEC", "candidates")
+    config = design_job.DesignConfig(runs=args.runs, criterion=args.criterion, targets=tuple(args.target),
+                                     free=tuple(args.free) if args.free else None, priors=tuple(args.prior),
+                                     samples=args.samples, dt_s=args.design_dt_s, refine_steps=args.refine_steps,
+                                     noise=args.noise, seed=args.seed)
+    result = design_job.run_design(args.source, space, Path(args.out), config, fit_dir=args.fit)
+    print(design_report.table(result))
+    print(f"{result['candidates']} candidates ranked in {result['information_s']:.1f} s (information), "
+          f"{result['wall_s']:.1f} s in all; wrote {args.out}/ (design.json, design.csv, intervals.png, dataset.toml)")
     return 0

@@ -86,6 +86,23 @@ cost.png, correlation.png, and checkpoint.json (written every iteration, for --r
 """
 
 
+EPILOG_DESIGN = """\
+examples:
+  tdyn design data/ewh35/campaign --fit results/ --candidates data/ewh35/candidates.toml --runs 3 --out out/design
+      three more runs for the shipped campaign at its fitted values, D-optimal
+  tdyn design data/ewh35/vehicle.toml --candidate "protocol=fws,4ws radius_m=4.7:10:5" \\
+      --candidate "protocol=straight block_mass_kg=0,600 block_x_m=0.2:2.6:5" --runs 4 --samples 8 --out out/plan
+      a programme from scratch, averaged over 8 draws from the bounds (Bayesian)
+  tdyn design data/ewh35/campaign-sand --fit out/sand --criterion target --target ground.k_c_N_per_m_n1 \\
+      --target ground.k_phi_N_per_m_n2 --candidates data/ewh35/candidates.toml --out out/lump
+      runs that separate the parts of the soil lump k_c/b + k_phi
+
+then: tdyn synth VEHICLE --truth T --programme DATASET/dataset.toml --programme out/design/dataset.toml --out out/more
+outputs in DIR: design.json, design.csv (the ranked table), intervals.png (predicted 95 % interval widths
+against the number of runs), dataset.toml (the proposed runs: tdyn synth --programme simulates it).
+"""
+
+
 class Parser(argparse.ArgumentParser):
     """argparse with one-line errors (docs/model.md section 8): `tdyn: error: ...`, exit status 2, the
     usage block left to --help; subcommands' parsers are of this class too."""
@@ -265,9 +282,43 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--seed", type=natural("--seed"), default=0, help="random seed, an integer >= 0 (default 0)")
     sy.add_argument("--rate-hz", type=positive("--rate-hz"), default=100.0, help="log rate = simulation grid (default 100)")
     sy.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a vehicle field")
+    sy.add_argument("--programme", action="append", default=[], metavar="DATASET_TOML",
+                    help="simulate the [[run]] tables of this dataset.toml (a dataset's, or the skeleton of tdyn design) "
+                         "instead of the seed study's programme (repeatable: the runs of every file)")
     sy.add_argument("--record-command", action="store_true", help="write this command line into the provenance")
     sy.add_argument("--out", required=True, metavar="DIR", help="dataset folder to write (replaced atomically)")
     sy.set_defaults(func=identification.cmd_synth)
+
+    de = sub.add_parser("design", help="propose the test runs to drive next (experiment design)",
+                        description="Rank candidate runs by the Fisher information of their predicted logs (the fit's "
+                                    "forward-mode Jacobians) on top of the runs already driven; choose K runs greedily "
+                                    "(D-, A-optimal or targeted), refine their continuous settings by gradient, write "
+                                    "the table, a plot of predicted interval widths and a dataset.toml skeleton.",
+                        epilog=EPILOG_DESIGN, formatter_class=argparse.RawDescriptionHelpFormatter)
+    de.add_argument("source", metavar="DATASET|VEHICLE", help="dataset folder (its runs count as driven) or vehicle TOML")
+    de.add_argument("--fit", metavar="DIR", help="a tdyn fit folder: its estimates, free set and gain")
+    de.add_argument("--free", nargs="+", metavar="FIELD[=LO:HI]", help="free parameters (default: the fit's, else as fit)")
+    de.add_argument("--prior", action="append", default=[], metavar="FIELD=MEAN:SD", help="Gaussian prior on a free field")
+    de.add_argument("--candidates", metavar="FILE", help="TOML file of [[family]] tables (docs/model.md section 6.8)")
+    de.add_argument("--candidate", action="append", default=[], metavar="SPEC",
+                    help='a family on the command line, e.g. "protocol=fws,4ws radius_m=4.7:10:5" (repeatable)')
+    de.add_argument("--runs", type=count("--runs"), default=3, metavar="K", help="runs to propose (default 3)")
+    de.add_argument("--criterion", choices=("d", "a", "target"), default="d",
+                    help="d: log det of the covariance (default); a: its trace (relative units); target: the "
+                         "variance of the --target parameters or combinations")
+    de.add_argument("--target", action="append", default=[], metavar="NAME|C*NAME+C*NAME",
+                    help="a parameter or a linear combination for --criterion target (repeatable)")
+    de.add_argument("--samples", type=natural("--samples"), default=0, metavar="N",
+                    help="0: at the estimate (default); N: average the criterion over N draws from the priors, "
+                         "else from the bounds (Bayesian design)")
+    de.add_argument("--design-dt-s", type=positive("--design-dt-s"), default=0.05,
+                    help="simulation grid of the candidates [s] (default 0.05; the information is scaled to the log rate)")
+    de.add_argument("--refine-steps", type=natural("--refine-steps"), default=3, metavar="N",
+                    help="gradient steps on the continuous settings of each proposed run (default 3; 0: none)")
+    de.add_argument("--noise", help="NOISE.toml or none (default: the dataset's [noise], else white at sigma_Nm)")
+    de.add_argument("--seed", type=natural("--seed"), default=0, help="seed of the prior draws (default 0)")
+    de.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    de.set_defaults(func=identification.cmd_design)
 
     rp = sub.add_parser("report", help="print a fit's summary table and redraw its plots",
                         description="Read DIR/fit.json (and traces.npz) written by tdyn fit; print the summary table "
