@@ -1,6 +1,6 @@
 """Every benchmark in one run, written into benchmarks/RESULTS.md under this machine's heading.
 
-    python benchmarks/run_all.py [--quick] [--only rollout,fit,jacobian,sweep,mjx,memory] [--label NAME]
+    python benchmarks/run_all.py [--quick] [--only rollout,fit,jacobian,sweep,mjx,memory,design] [--label NAME]
                                  [--results benchmarks/RESULTS.md] [--timeout-s 1800] [--pin-cores N]
                                  [--args NAME="ARGS"]...
 
@@ -26,6 +26,7 @@ bandwidth is still shared). The label says so.
 | sweep | sweep.py (--quick) | steady and rollout sweep throughput, memory flat as the grid grows |
 | mjx | mjx.py (--quick) | MJX steps/s at batch 1/64/1024 beside the planar model |
 | memory | memory.py (--quick) | gradient memory against horizon and batch: reverse, checkpointed, forward |
+| design | design.py (--quick) | tdyn design: 1000 candidates ranked, compile included |
 
 On a GPU the sweep runs with --points 100000 (10^5 scenarios) unless --quick. --args NAME="ARGS"
 appends arguments to one benchmark's command (e.g. --args mjx="--duration-s 1"); RESULTS.md shows
@@ -52,7 +53,7 @@ sys.path.insert(0, str(HERE.parent))
 from machine import cpu_name, git_revision  # noqa: E402
 from tdyn import files  # noqa: E402
 
-BENCHMARKS = ("rollout", "fit", "jacobian", "sweep", "mjx", "memory")
+BENCHMARKS = ("rollout", "fit", "jacobian", "sweep", "mjx", "memory", "design")
 SECTION = re.compile(r"^<!-- machine: (.+?) -->$", re.M)
 
 
@@ -72,7 +73,7 @@ def commands(quick: bool, platform: str) -> dict[str, list[str]]:
     sweep = q if quick or platform == "cpu" else ["--points", "100000"]
     return {"rollout": ["rollout.py", *q], "fit": ["fit.py", "--no-jacobian", *q],
             "jacobian": ["fit.py", "--no-fit", "--reverse-timeout-s", "120", *q], "sweep": ["sweep.py", *sweep],
-            "mjx": ["mjx.py", *q], "memory": ["memory.py", *q]}
+            "mjx": ["mjx.py", *q], "memory": ["memory.py", *q], "design": ["design.py", *q]}
 
 
 def run_one(argv: list[str], timeout_s: float, cores: list[int] | None = None) -> tuple[str, float, str]:
