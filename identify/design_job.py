@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import time
 from pathlib import Path
 
@@ -28,7 +29,8 @@ class DesignConfig:
     set), samples (0: at the estimate; N: N draws from the priors, else a Halton sample of the
     bounds: Bayesian design), the design grid dt_s [s], the refinement's steps (0: none), the
     chunk of candidates per compiled call, the noise model (a NOISE.toml or "none"; default the
-    dataset's [noise], else white noise at sigma_Nm) and the sensor nuisances (gain: None as the fit)."""
+    dataset's [noise], else white noise at sigma_Nm), the sensor nuisances (gain: None as the fit)
+    and the Newey-West bandwidth the fit will use [log samples] (None: the fit's, else every lag)."""
 
     runs: int = 3
     criterion: str = "d"
@@ -43,6 +45,7 @@ class DesignConfig:
     gain: bool | None = None
     offsets: bool = True
     seed: int = 0
+    bandwidth: int | None = None
 
 
 def _source(source: Path):
@@ -113,6 +116,26 @@ def _targets(specs, free, scale: np.ndarray) -> np.ndarray:
     return np.array(rows)
 
 
+def _bandwidth(config: DesignConfig, fit: dict | None) -> int | None:
+    """The Newey-West bandwidth [log samples] the prediction expects the fit to use (section 6.6):
+    config.bandwidth, else the fit's (its covariance_method), else None (every lag)."""
+    if config.bandwidth is not None:
+        return config.bandwidth
+    found = re.search(r"bandwidth (\d+) samples", fit.get("covariance_method", "")) if fit is not None else None
+    return int(found.group(1)) if found else None
+
+
+def _speed_max(model: information.Model, runs) -> float:
+    """The top simulated speed [m/s] of the programme (synth's v_max, which scales the road
+    disturbance): the largest over the runs of the largest drive command (the speed follows it)."""
+    key = "pedal" if model.params.driveline.drive == "hydrostatic" else "carrier_speed_rad_s"
+    top = max(r.settings[key] for r in runs)
+    fast = [r for r in runs if r.settings[key] == top]
+    durations = [information.duration_s(r) for r in fast]
+    n = int(round(max(durations) / model.dt_s)) + 1
+    return float(np.max(information.speeds(model, fast, durations, model.thetas[0], n))) or 1.0
+
+
 def prepare(source, candidate_space, config: DesignConfig, fit_dir=None):
     """Every check that needs no model run: the source, the fit, the free set, the candidates and the
     criterion. Returns the information model, the candidates, the dataset (or None) and the criterion."""
@@ -129,12 +152,11 @@ def prepare(source, candidate_space, config: DesignConfig, fit_dir=None):
     thetas = _thetas(config, free, params, fit)
     noise = _noise(config, ds, fit)
     gain = config.gain if config.gain is not None else bool(fit is not None and "gain" in fit.get("nuisance", {}))
-    runs = [c.run for c in candidate_space] + (list(ds.runs) if ds is not None else [])
-    key = "pedal" if params.driveline.drive == "hydrostatic" else "carrier_speed_rad_s"
-    command_max = max(r.settings[key] for r in runs) or 1.0
     sigma = ds.sigma_Nm if ds is not None else noise["white_Nm"] or dataset.DEFAULT_SIGMA_NM
     model = information.Model(params, free, thetas, gain, config.offsets, sigma, noise, config.dt_s,
-                              information.log_dt(ds, synth.RATE_HZ), command_max)
+                              information.log_dt(ds, synth.RATE_HZ), 1.0, _bandwidth(config, fit))
+    runs = [c.run for c in candidate_space] + (list(ds.runs) if ds is not None else [])
+    model = dataclasses.replace(model, speed_max=_speed_max(model, runs))
     u = parameters.to_u(free, thetas)
     scale = np.stack([uncertainty.scales(free, t) for t in thetas])
     d = parameters.dtheta_du(free, u) / scale

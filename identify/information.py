@@ -4,21 +4,24 @@ A run r (a candidate, or a run already in the dataset) is simulated from rest by
 (residuals.build on an in-memory dataset whose logs are zero, residuals.evaluate): its weighted
 residual rows J_r [N, P] = d(y_model / sigma) / du, u the optimiser's unconstrained parameters
 (identify/parameters.py), on the design grid of step dt (coarser than the log: the information is
-a sum over samples, so it is scaled by dt / dt_log, the number of log samples per grid step). With
+a sum over samples, so it is scaled by h = dt / dt_log, the number of log samples per grid step). With
 a fitted common gain, the column y_model / sigma is added; a fitted sensor offset of the run is
 profiled out by centring the rows over the logged samples (Frisch-Waugh-Lovell: the physical block
 of the inverse is unchanged), J~ = J - mean_k J. The run contributes
 
-    A_r = J~^T J~ (dt / dt_log)                                     the information [Q, Q]
-    S_r = (w / sigma)^2 A_r + (rho / sigma)^2 Re(G^H G) / n_b (dt / dt_log)^2     the score covariance
+    A_r = J~^T J~ h                                                   the information [Q, Q]
+    S_r = (w / sigma)^2 A_r + (rho / sigma)^2 M^T (K M) h^2             the score covariance
+    M_k = a_k J~_k,   (K M)_k = sum_{|l| <= B} beta_l R(l dt) M_{k+l}
+    R(tau) = mean over the band's n_b frequency bins f_j of cos(2 pi f_j tau),  beta_l = 1 - l / (B + 1)
 
-with w the white noise and rho the road disturbance of the noise model (identify/synth.py): the
-road term is band-limited white noise scaled by the speed, taken proportional to the drive command
-(a_k = command_k / command_max), whose covariance on a record is the projection onto the n_b
-frequency bins of the band divided by the fraction of bins kept; G = rfft(a J~) on those bins. The
-predicted covariance of a programme is C_u = A^-1 S A^-1 with A and S summed over its runs and
-the priors (section 6.6's Newey-West sandwich, whose expectation this is). Shapes: S samples of
-the parameters (the estimate, or a prior sample), R runs, Q = P (+ 1 with the gain).
+with w the white noise and rho the road disturbance of synth's noise model (identify/synth.py):
+band-limited unit-RMS noise b (autocorrelation R) scaled by a_k = |v_k| / v_max, the simulated
+speed (synth.simulate_runs) over the top speed of the programme. The lag sum is the expectation
+of the fit's Newey-West score covariance (section 6.6) at its bandwidth B (log samples, here B h
+grid steps) with its Bartlett weights beta; without a bandwidth (B = None) every lag counts with
+weight 1, the exact covariance. The predicted covariance of a programme is C_u = A^-1 S A^-1 with A
+and S summed over its runs and the priors. Shapes: S samples of the parameters (the estimate, or a
+prior sample), R runs, N grid steps, Q = P (+ 1 with the gain).
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import numpy as np
 
 from tdyn import steering
 from tdyn.identify import candidates as cand
-from tdyn.identify import dataset, residuals
+from tdyn.identify import dataset, residuals, synth
 from tdyn.identify.dataset import Dataset, Run
 from tdyn.params import VehicleParams, added_masses, set_field
 from tdyn.progress import bar as progress_bar
@@ -44,8 +47,8 @@ class Model:
     """What the information is computed for: the vehicle, the free set, the parameter samples
     thetas [S, P], the sensor nuisances (gain: a column; offsets: profiled out), the residual
     weight sigma_Nm [N m], the noise model (white_Nm, road_Nm [N m], road_band_Hz [2]), the
-    design grid dt_s and the log's sample step log_dt_s [s], and command_max (the drive command
-    that the road disturbance's speed scale refers to)."""
+    design grid dt_s and the log's sample step log_dt_s [s], speed_max [m/s] (the top speed of the
+    programme, synth's v_max) and bandwidth (the fit's Newey-West lags in log samples; None: all)."""
 
     params: VehicleParams
     free: tuple
@@ -56,7 +59,8 @@ class Model:
     noise: dict
     dt_s: float
     log_dt_s: float
-    command_max: float
+    speed_max: float
+    bandwidth: int | None = None
 
     @property
     def n_q(self) -> int:
@@ -79,30 +83,50 @@ def _dataset(runs: list[Run], durations: list[float], model: Model) -> Dataset:
     return Dataset("design", Path("."), Path("."), True, "", model.sigma_Nm, model.dt_s, None, {}, tuple(logged))
 
 
-def command(inputs, params: VehicleParams):
-    """The drive command [R, N] that sets the speed: the pedal (hydrostatic drive), else the carrier speed."""
-    return inputs.pedal if params.driveline.drive == "hydrostatic" else inputs.carrier_speed_rad_s
+def speeds(model: Model, runs: list[Run], durations: list[float], theta, n: int) -> np.ndarray:
+    """The simulated speed |v| [R, n] [m/s] of the runs at parameters theta [P] on the design grid
+    (synth.simulate_runs, the speeds synth scales the road disturbance by), held past a run's end."""
+    p = model.params
+    for f, value in zip(model.free, np.asarray(theta)):
+        p = set_field(p, f.name, jnp.asarray(value))
+    logs = synth.simulate_runs(p, runs, model.dt_s, durations)
+    v = [np.abs(ch["vehicle_speed_mps"]) for _, ch in logs]
+    return np.stack([x[np.minimum(np.arange(n), x.size - 1)] for x in v])
 
 
-def moments(model: Model, J, y, mask, cmd):
+def _road_kernel(model: Model, N: int) -> np.ndarray:
+    """beta_l R(l dt) of the module docstring at lags l = 0..L-1 and -(L-1)..-1 (circular order, L = 2N)
+    so that an FFT product of length 2N is the linear lag sum over |l| <= B."""
+    f = np.fft.rfftfreq(N, model.dt_s)
+    lo, hi = model.noise["road_band_Hz"]
+    fb = f[(f >= lo) & (f <= hi)]
+    B = N - 1 if model.bandwidth is None else min(N - 1, int(round(model.bandwidth * model.log_dt_s / model.dt_s)))
+    lags = np.arange(B + 1)
+    beta = np.ones(B + 1) if model.bandwidth is None else 1.0 - lags / (B + 1.0)
+    k = beta * (np.cos(2 * np.pi * np.outer(lags, fb) * model.dt_s).mean(axis=1) if fb.size else 0.0)
+    out = np.zeros(2 * N)
+    out[:B + 1] = k
+    out[2 * N - B:] = k[1:][::-1]
+    return out
+
+
+def moments(model: Model, J, y, mask, speed):
     """(A [R, Q, Q], S [R, Q, Q]) of the module docstring from the weighted Jacobian J [R, N, P], the
-    model channel y [R, N] [N m], the mask [R, N] and the drive command cmd [R, N] (jnp, traceable)."""
+    model channel y [R, N] [N m], the mask [R, N] and the simulated speed [R, N] [m/s] (jnp, traceable)."""
     cols = [J] + ([(mask * y / model.sigma_Nm)[..., None]] if model.gain else [])
     Jq = jnp.concatenate(cols, axis=-1)
     if model.offsets:
         n = jnp.maximum(jnp.sum(mask, axis=1), 1.0)[:, None, None]
         Jq = Jq - mask[..., None] * jnp.sum(Jq, axis=1, keepdims=True) / n
-    scale = model.dt_s / model.log_dt_s
-    A = jnp.einsum("rnq,rnp->rqp", Jq, Jq) * scale
+    h = model.dt_s / model.log_dt_s
+    A = jnp.einsum("rnq,rnp->rqp", Jq, Jq) * h
     S = (model.noise["white_Nm"] / model.sigma_Nm) ** 2 * A
     if model.noise["road_Nm"] > 0:
         N = Jq.shape[1]
-        f = np.fft.rfftfreq(N, model.dt_s)
-        band = (f >= model.noise["road_band_Hz"][0]) & (f <= model.noise["road_band_Hz"][1])
-        a = jnp.abs(cmd) / model.command_max
-        G = jnp.fft.rfft(a[..., None] * Jq, axis=1)[:, np.nonzero(band)[0]]
-        road = jnp.real(jnp.einsum("rkq,rkp->rqp", jnp.conj(G), G)) / max(int(band.sum()), 1)
-        S = S + (model.noise["road_Nm"] / model.sigma_Nm) ** 2 * road * scale * scale
+        M = (jnp.abs(speed) / model.speed_max)[..., None] * Jq
+        kernel = jnp.fft.rfft(jnp.asarray(_road_kernel(model, N)))
+        KM = jnp.fft.irfft(jnp.fft.rfft(M, n=2 * N, axis=1) * kernel[None, :, None], n=2 * N, axis=1)[:, :N]
+        S = S + (model.noise["road_Nm"] / model.sigma_Nm) ** 2 * jnp.einsum("rnq,rnp->rqp", M, KM) * h * h
     return A, S
 
 
@@ -123,8 +147,9 @@ def _chunk(model: Model, runs: list[Run], durations: list[float]):
     C, R, N = np.asarray(problem.arrays.mask).shape
     J = J.reshape(J.shape[0], C, R, N, -1)[:, 0]
     mask = np.asarray(problem.arrays.mask)[0]
-    cmd = np.asarray(command(problem.arrays.inputs, problem.base))
-    out = [moments(model, J[s], y[s, 0], mask, cmd) for s in range(J.shape[0])]
+    pad = np.minimum(np.arange(R), len(runs) - 1)
+    out = [moments(model, J[s], y[s, 0], mask, speeds(model, runs, durations, model.thetas[s], N)[pad])
+           for s in range(J.shape[0])]
     n = len(runs)
     return np.stack([np.asarray(a)[:n] for a, _ in out]), np.stack([np.asarray(b)[:n] for _, b in out])
 
@@ -192,23 +217,25 @@ def refinable(candidate: cand.Candidate) -> tuple:
 
 def traced(model: Model, candidate: cand.Candidate, keys: tuple):
     """info(values [m]) -> (A [S, Q, Q], S [S, Q, Q]) of the candidate with its settings `keys` at
-    values, differentiable in values (forward mode through the rollouts)."""
+    values, differentiable in values (forward mode through the rollouts; the road disturbance's
+    speed scale is held at the unrefined run's)."""
     d = duration_s(candidate.run)
     problem = _problem(model, [candidate.run], [d])
     X = jnp.asarray(problem.x0(model.thetas))
     apply = _settings_fn(candidate, keys, problem)
     mask = jnp.asarray(problem.arrays.mask)[0, :1]
+    v = [speeds(model, [candidate.run], [d], theta, mask.shape[1]) for theta in model.thetas]
 
     def info(values):
         arrays = apply(values)
         C, R, N = arrays.mask.shape
 
-        def one(x):
+        def one(x, speed):
             J, y = residuals.jacobian(problem.static, x, arrays)
-            a, s = moments(model, J.reshape(C, R, N, -1)[0, :1], y[0, :1], mask, command(arrays.inputs, problem.base)[:1])
+            a, s = moments(model, J.reshape(C, R, N, -1)[0, :1], y[0, :1], mask, speed)
             return a[0], s[0]
 
-        return jax.vmap(one)(X)
+        return jax.vmap(one)(X, jnp.asarray(np.stack(v)))
 
     return info
 

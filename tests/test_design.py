@@ -64,6 +64,30 @@ def _infos(X, sigma):
     return A, A.copy()
 
 
+@pytest.mark.parametrize("bandwidth", [None, 20])
+def test_road_term_is_the_expected_score_covariance_of_synths_noise_under_the_fits_estimator(bandwidth):
+    """synth's road disturbance (band-limited unit noise scaled by |v| / v_max): the predicted score
+    covariance is the covariance of the score over noise draws (no bandwidth), and with a bandwidth
+    the mean of the fit's Newey-West estimate (uncertainty.score_covariance) at that bandwidth."""
+    from tdyn.identify import synth, uncertainty
+
+    N, dt, sigma, rho, band = 400, 0.05, 20.0, 40.0, [0.5, 3.0]
+    t = np.arange(N) * dt
+    J = np.stack([np.sin(0.3 * t), np.cos(0.11 * t) + 0.2], axis=1) / sigma
+    speed = np.minimum(t / 8.0, 1.0) * 1.3
+    model = information.Model(None, (None,) * 2, np.zeros((1, 2)), False, False, sigma,
+                              {"white_Nm": 0.0, "road_Nm": rho, "road_band_Hz": band}, dt, dt, 1.3, bandwidth)
+    _, S = information.moments(model, jnp.asarray(J[None]), jnp.zeros((1, N)), jnp.ones((1, N)), jnp.asarray(speed[None]))
+    rng = np.random.default_rng(3)
+    draws = [rho * speed / 1.3 * synth._band_noise(rng, N, band, 1.0 / dt) / sigma for _ in range(3000)]
+    if bandwidth is None:
+        g = np.array([J.T @ r for r in draws])
+        expected = g.T @ g / len(draws)
+    else:
+        expected = np.mean([uncertainty.score_covariance([J], [r], bandwidth) for r in draws], axis=0)
+    np.testing.assert_allclose(np.asarray(S)[0], expected, rtol=0.08, atol=0.08 * np.abs(expected).max())
+
+
 def test_greedy_d_optimal_picks_decrease_log_det_with_diminishing_gains():
     X, sigma = _toy()
     A, B = _infos(X, sigma)
