@@ -46,21 +46,20 @@ def _space(extra_runs=()):
     return space + tuple(candidates.Candidate(r, -1, {}) for r in extra_runs)
 
 
-def _information(source, space, config):
-    """(model, criterion, A, B [S, R, Q, Q]) of every candidate of the space."""
-    from tdyn.identify import design_job, information
+def _information(source, space, config, ds=None):
+    """(model, criterion, A0, B0 [S, Q, Q] of ds's runs, A, B [S, R, Q, Q] of every candidate)."""
+    from tdyn.identify import design_job
 
     model, cands, _, criterion = design_job.prepare(source, space, config)
-    runs = [c.run for c in cands]
-    A, B = information.information(model, runs, [information.duration_s(r) for r in runs], progress=False)
-    return model, criterion, A, B
+    model, A0, B0, A, B = design_job.programme_information(model, cands, ds, progress=False)
+    return model, criterion, A0, B0, A, B
 
 
-def _relative_cov(model, criterion, A, B, idx):
-    """The relative covariance [P, P] (mean over the samples) of the programme of runs idx."""
+def _relative_cov(model, criterion, A0, B0, A, B, idx):
+    """The relative covariance [P, P] (mean over the samples) of the base programme A0, B0 and the runs idx."""
     from tdyn.identify import design
 
-    a, b = A[:, list(idx)].sum(axis=1), B[:, list(idx)].sum(axis=1)
+    a, b = A0 + A[:, list(idx)].sum(axis=1), B0 + B[:, list(idx)].sum(axis=1)
     return np.asarray(design.relative(criterion, design.covariance(a, b))).mean(axis=0)
 
 
@@ -70,13 +69,12 @@ def det(k: int, draws: int) -> None:
     seed = dataset.load(EWH / "campaign").runs
     space = _space(seed)
     config = design_job.DesignConfig(criterion="d", noise=str(EWH / "campaign/noise.toml"))
-    model, crit, A, B = _information(EWH / "vehicle.toml", space, config)
+    model, crit, zero, _, A, B = _information(EWH / "vehicle.toml", space, config)
     n = len(space) - len(seed)
-    zero = np.zeros_like(A[:, 0])
     chosen = [s["index"] for s in design.greedy(crit, zero, zero, A[:, :n], B[:, :n], k)]
     own = list(range(n, len(space))) if k == len(seed) else \
         [n + s["index"] for s in design.greedy(crit, zero, zero, A[:, n:], B[:, n:], k)]
-    logdet = lambda idx: float(np.linalg.slogdet(_relative_cov(model, crit, A, B, idx))[1])
+    logdet = lambda idx: float(np.linalg.slogdet(_relative_cov(model, crit, zero, zero, A, B, idx))[1])
     rng = np.random.default_rng(0)
     random = [logdet(rng.choice(n, k, replace=False)) for _ in range(draws)]
     d_design, d_own = logdet(chosen), logdet(own)
@@ -144,20 +142,18 @@ def _pair_stats(C, i, j):
 def soft(k: int) -> None:
     from tdyn.identify import dataset, design, design_job
 
-    seed = dataset.load(EWH / "campaign-sand").runs
-    space = _space(seed)
+    ds = dataset.load(EWH / "campaign-sand")
+    space = _space()
     parts = ("ground.c_Pa", "ground.phi_deg")
     config = design_job.DesignConfig(criterion="target", targets=parts, noise=str(EWH / "campaign-sand/noise.toml"))
-    model, crit, A, B = _information(EWH / "vehicle-sand.toml", space, config)
+    model, crit, A0, B0, A, B = _information(EWH / "campaign-sand", space, config, ds)
     names = [f.name for f in model.free]
     i, j = names.index(parts[0]), names.index(parts[1])
-    n = len(space) - len(seed)
-    A0, B0 = A[:, n:].sum(axis=1), B[:, n:].sum(axis=1)
-    steps = design.greedy(crit, A0, B0, A[:, :n], B[:, :n], k)
-    base = list(range(n, len(space)))
-    stats = lambda idx: _pair_stats(_relative_cov(model, crit, A, B, idx), i, j)
-    before, after = stats(base), stats(base + [s["index"] for s in steps])
-    single = [stats(base + [c]) for c in range(n)]
+    n = len(space)
+    steps = design.greedy(crit, A0, B0, A, B, k)
+    stats = lambda idx: _pair_stats(_relative_cov(model, crit, A0, B0, A, B, idx), i, j)
+    before, after = stats([]), stats([s["index"] for s in steps])
+    single = [stats([c]) for c in range(n)]
     best = int(np.argmin([abs(s[2]) for s in single]))
     print(f"# design acceptance: soft soil (benchmarks/design_acceptance.py soft)\n")
     print(f"- data/ewh35/campaign-sand's 9 runs at data/ewh35/vehicle-sand.toml's values, free {', '.join(names)}; "

@@ -11,20 +11,27 @@
     synth         synthetic campaigns with a documented noise model
     report        fit.json, the fitted vehicle TOML, plots, the summary table
     job           the fit end to end, as `tdyn fit` runs it: `identify.fit(folder, out, FitConfig(...))`
+    candidates, information, design, design_job, design_report
+                  experiment design, as `tdyn design` runs it: `identify.run_design(source, space, out, DesignConfig(...))`
 
 The global JAX configuration (float64, CPU device count) is the caller's: the `tdyn` entry point
 sets it; in a notebook call `jax.config.update("jax_enable_x64", True)` first.
 """
 
+from tdyn.identify.candidates import read as read_candidates
+from tdyn.identify.candidates import space as candidate_space
 from tdyn.identify.dataset import DatasetError
 from tdyn.identify.dataset import describe as describe_dataset
 from tdyn.identify.dataset import load as load_dataset
+from tdyn.identify.dataset import programme as read_programme
+from tdyn.identify.design_job import DesignConfig, run_design
 from tdyn.identify.fit_state import FitState
 from tdyn.identify.job import FitConfig, fit, prepare
 from tdyn.identify.optimize import Options, ResumeError
 from tdyn.identify.parameters import FreeError
 from tdyn.identify.report import load as load_fit
-from tdyn.identify.synth import SynthError, synthesize
+from tdyn.identify.synth import SynthError, read_noise, synthesize
 
-__all__ = ["DatasetError", "FitConfig", "FitState", "FreeError", "Options", "ResumeError", "SynthError",
-           "describe_dataset", "fit", "load_dataset", "load_fit", "prepare", "synthesize"]
+__all__ = ["DatasetError", "DesignConfig", "FitConfig", "FitState", "FreeError", "Options", "ResumeError", "SynthError",
+           "candidate_space", "describe_dataset", "fit", "load_dataset", "load_fit", "prepare", "read_candidates",
+           "read_noise", "read_programme", "run_design", "synthesize"]

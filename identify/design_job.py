@@ -40,7 +40,7 @@ class DesignConfig:
     samples: int = 0
     dt_s: float = 0.05
     refine_steps: int = 3
-    chunk: int = 64
+    chunk: int = information.CHUNK
     noise: str | None = None
     gain: bool | None = None
     offsets: bool = True
@@ -125,20 +125,10 @@ def _bandwidth(config: DesignConfig, fit: dict | None) -> int | None:
     return int(found.group(1)) if found else None
 
 
-def _speed_max(model: information.Model, runs) -> float:
-    """The top simulated speed [m/s] of the programme (synth's v_max, which scales the road
-    disturbance): the largest over the runs of the largest drive command (the speed follows it)."""
-    key = "pedal" if model.params.driveline.drive == "hydrostatic" else "carrier_speed_rad_s"
-    top = max(r.settings[key] for r in runs)
-    fast = [r for r in runs if r.settings[key] == top]
-    durations = [information.duration_s(r) for r in fast]
-    n = int(round(max(durations) / model.dt_s)) + 1
-    return float(np.max(information.speeds(model, fast, durations, model.thetas[0], n))) or 1.0
-
-
 def prepare(source, candidate_space, config: DesignConfig, fit_dir=None):
     """Every check that needs no model run: the source, the fit, the free set, the candidates and the
-    criterion. Returns the information model, the candidates, the dataset (or None) and the criterion."""
+    criterion. Returns the information model (its speed_max a placeholder that programme_information
+    sets), the candidates, the dataset (or None) and the criterion."""
     if config.criterion not in design.CRITERIA:
         raise design.DesignError(f"{config.criterion!r}: known: {', '.join(design.CRITERIA)}", "criterion")
     if (config.criterion == "target") != bool(config.targets):
@@ -155,8 +145,6 @@ def prepare(source, candidate_space, config: DesignConfig, fit_dir=None):
     sigma = ds.sigma_Nm if ds is not None else noise["white_Nm"] or dataset.DEFAULT_SIGMA_NM
     model = information.Model(params, free, thetas, gain, config.offsets, sigma, noise, config.dt_s,
                               information.log_dt(ds, synth.RATE_HZ), 1.0, _bandwidth(config, fit))
-    runs = [c.run for c in candidate_space] + (list(ds.runs) if ds is not None else [])
-    model = dataclasses.replace(model, speed_max=_speed_max(model, runs))
     u = parameters.to_u(free, thetas)
     scale = np.stack([uncertainty.scales(free, t) for t in thetas])
     d = parameters.dtheta_du(free, u) / scale
@@ -175,6 +163,20 @@ def _priors(model: information.Model) -> np.ndarray:
     return out
 
 
+def programme_information(model: information.Model, cands, ds, chunk: int = information.CHUNK, progress: bool = True):
+    """The dataset's runs and the candidates in one pass (one compile per run length): (the model with
+    speed_max the top simulated speed over them all [m/s], A0, B0 [S, Q, Q] of the dataset's runs
+    and the priors, A, B [S, R, Q, Q] of the candidates; B the score covariance, information.score)."""
+    driven = list(ds.runs) if ds is not None else []
+    runs = driven + [c.run for c in cands]
+    durations = [r.duration_s for r in driven] + [information.duration_s(c.run) for c in cands]
+    A, D, top = information.information(model, runs, durations, chunk, progress)
+    model = dataclasses.replace(model, speed_max=float(np.max(top)) or 1.0)
+    S = information.score(model, A, D)
+    n, prior = len(driven), _priors(model)
+    return model, prior + A[:, :n].sum(axis=1), prior + S[:, :n].sum(axis=1), A[:, n:], S[:, n:]
+
+
 def run_design(source, candidate_space, out, config: DesignConfig = DesignConfig(), fit_dir=None,
                progress: bool = True) -> dict:
     """Design config.runs runs from the candidates and write the folder `out` (module docstring)."""
@@ -184,15 +186,8 @@ def run_design(source, candidate_space, out, config: DesignConfig = DesignConfig
     model, cands, ds, criterion = prepare(source, candidate_space, config, fit_dir)
     if not 1 <= config.runs <= len(cands):
         raise design.DesignError(f"= {config.runs}: choose between 1 and the {len(cands)} candidates", "runs")
-    chunk = min(config.chunk, max(len(cands), len(ds.runs) if ds is not None else 1))
-    A0 = _priors(model)
-    B0 = A0.copy()
-    if ds is not None:
-        a, b = information.of_dataset(model, ds, chunk, progress)
-        A0, B0 = A0 + a, B0 + b
     t1 = time.perf_counter()
-    A, B = information.information(model, [c.run for c in cands], [information.duration_s(c.run) for c in cands],
-                                   chunk, progress)
+    model, A0, B0, A, B = programme_information(model, cands, ds, config.chunk, progress)
     t_info = time.perf_counter() - t1
     steps = design.greedy(criterion, A0, B0, A, B, config.runs)
     chosen = [cands[s["index"]] for s in steps]

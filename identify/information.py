@@ -42,6 +42,10 @@ from tdyn.params import VehicleParams, added_masses, set_field
 from tdyn.progress import bar as progress_bar
 
 
+SPEED = "vehicle_speed_mps"  # the model channel synth scales the road disturbance by
+CHUNK = 128  # runs per compiled call
+
+
 @dataclasses.dataclass(frozen=True)
 class Model:
     """What the information is computed for: the vehicle, the free set, the parameter samples
@@ -83,17 +87,6 @@ def _dataset(runs: list[Run], durations: list[float], model: Model) -> Dataset:
     return Dataset("design", Path("."), Path("."), True, "", model.sigma_Nm, model.dt_s, None, {}, tuple(logged))
 
 
-def speeds(model: Model, runs: list[Run], durations: list[float], theta, n: int) -> np.ndarray:
-    """The simulated speed |v| [R, n] [m/s] of the runs at parameters theta [P] on the design grid
-    (synth.simulate_runs, the speeds synth scales the road disturbance by), held past a run's end."""
-    p = model.params
-    for f, value in zip(model.free, np.asarray(theta)):
-        p = set_field(p, f.name, jnp.asarray(value))
-    logs = synth.simulate_runs(p, runs, model.dt_s, durations)
-    v = [np.abs(ch["vehicle_speed_mps"]) for _, ch in logs]
-    return np.stack([x[np.minimum(np.arange(n), x.size - 1)] for x in v])
-
-
 def _road_kernel(model: Model, N: int) -> np.ndarray:
     """beta_l R(l dt) of the module docstring at lags l = 0..L-1 and -(L-1)..-1 (circular order, L = 2N)
     so that an FFT product of length 2N is the linear lag sum over |l| <= B."""
@@ -111,8 +104,9 @@ def _road_kernel(model: Model, N: int) -> np.ndarray:
 
 
 def moments(model: Model, J, y, mask, speed):
-    """(A [R, Q, Q], S [R, Q, Q]) of the module docstring from the weighted Jacobian J [R, N, P], the
-    model channel y [R, N] [N m], the mask [R, N] and the simulated speed [R, N] [m/s] (jnp, traceable)."""
+    """(A [R, Q, Q], D [R, Q, Q]) from the weighted Jacobian J [R, N, P], the model channel y [R, N]
+    [N m], the mask [R, N] and the simulated speed [R, N] [m/s] (jnp, traceable): A the information
+    and D = M^T (K M) h^2 the road term of the module docstring at v_max = 1 m/s (score scales it)."""
     cols = [J] + ([(mask * y / model.sigma_Nm)[..., None]] if model.gain else [])
     Jq = jnp.concatenate(cols, axis=-1)
     if model.offsets:
@@ -120,59 +114,72 @@ def moments(model: Model, J, y, mask, speed):
         Jq = Jq - mask[..., None] * jnp.sum(Jq, axis=1, keepdims=True) / n
     h = model.dt_s / model.log_dt_s
     A = jnp.einsum("rnq,rnp->rqp", Jq, Jq) * h
-    S = (model.noise["white_Nm"] / model.sigma_Nm) ** 2 * A
-    if model.noise["road_Nm"] > 0:
-        N = Jq.shape[1]
-        M = (jnp.abs(speed) / model.speed_max)[..., None] * Jq
-        kernel = jnp.fft.rfft(jnp.asarray(_road_kernel(model, N)))
-        KM = jnp.fft.irfft(jnp.fft.rfft(M, n=2 * N, axis=1) * kernel[None, :, None], n=2 * N, axis=1)[:, :N]
-        S = S + (model.noise["road_Nm"] / model.sigma_Nm) ** 2 * jnp.einsum("rnq,rnp->rqp", M, KM) * h * h
-    return A, S
+    N = Jq.shape[1]
+    M = jnp.abs(speed)[..., None] * Jq
+    kernel = jnp.fft.rfft(jnp.asarray(_road_kernel(model, N)))
+    KM = jnp.fft.irfft(jnp.fft.rfft(M, n=2 * N, axis=1) * kernel[None, :, None], n=2 * N, axis=1)[:, :N]
+    return A, jnp.einsum("rnq,rnp->rqp", M, KM) * h * h
+
+
+def score(model: Model, A, D):
+    """The score covariance S = (w / sigma)^2 A + (rho / (sigma v_max))^2 D [..., Q, Q] of the module
+    docstring, v_max = model.speed_max [m/s]."""
+    w, rho = model.noise["white_Nm"], model.noise["road_Nm"]
+    return (w / model.sigma_Nm) ** 2 * A + (rho / (model.sigma_Nm * model.speed_max)) ** 2 * D
 
 
 def _problem(model: Model, runs: list[Run], durations: list[float]):
+    """The fit's problem of the runs on the design grid, with the speed as a second model channel
+    (masked: no residual rows), so that the Jacobian's rollout gives the speed too."""
     try:
-        return residuals.build(_dataset(runs, durations, model), model.params, model.free, offsets=False, gain=False,
-                               dt_s=model.dt_s)
+        problem = residuals.build(_dataset(runs, durations, model), model.params, model.free, offsets=False,
+                                  gain=False, dt_s=model.dt_s)
     except ValueError as err:  # steering.angles: a turn too tight for the vehicle
         if isinstance(err, cand.CandidateError):
             raise
         raise cand.CandidateError(f"candidate {runs[0].id if len(runs) == 1 else 'run'}: {err}") from None
+    a = problem.arrays
+    zero = jnp.zeros_like(a.mask[:1])
+    arrays = dataclasses.replace(a, data=jnp.concatenate([a.data, zero]), mask=jnp.concatenate([a.mask, zero]))
+    static = dataclasses.replace(problem.static, targets=(*problem.static.targets, SPEED))
+    return dataclasses.replace(problem, static=static, arrays=arrays)
 
 
 def _chunk(model: Model, runs: list[Run], durations: list[float]):
-    """(A [S, R, Q, Q], S [S, R, Q, Q]) of runs at every parameter sample, one vmapped evaluation."""
+    """(A [S, R, Q, Q], D [S, R, Q, Q], top speed [S, R] [m/s]) of runs at every parameter sample,
+    one vmapped evaluation."""
     problem = _problem(model, runs, durations)
     _, J, y = residuals.evaluate(problem, problem.x0(model.thetas))
     C, R, N = np.asarray(problem.arrays.mask).shape
     J = J.reshape(J.shape[0], C, R, N, -1)[:, 0]
     mask = np.asarray(problem.arrays.mask)[0]
-    pad = np.minimum(np.arange(R), len(runs) - 1)
-    out = [moments(model, J[s], y[s, 0], mask, speeds(model, runs, durations, model.thetas[s], N)[pad])
-           for s in range(J.shape[0])]
+    out = [moments(model, J[s], y[s, 0], mask, y[s, 1]) for s in range(J.shape[0])]
     n = len(runs)
-    return np.stack([np.asarray(a)[:n] for a, _ in out]), np.stack([np.asarray(b)[:n] for _, b in out])
+    top = np.max(np.abs(y[:, 1, :n]) * mask[None, :n], axis=-1)
+    return np.stack([np.asarray(a)[:n] for a, _ in out]), np.stack([np.asarray(d)[:n] for _, d in out]), top
 
 
-def information(model: Model, runs: list[Run], durations: list[float], chunk: int = 64, progress: bool = True):
-    """(A [S, R, Q, Q], S [S, R, Q, Q]) of every run, in chunks of `chunk` runs of one length (the
-    last chunk padded with copies, so each length compiles once), with a progress bar over the runs."""
+def information(model: Model, runs: list[Run], durations: list[float], chunk: int = CHUNK, progress: bool = True):
+    """(A [S, R, Q, Q], D [S, R, Q, Q], top speed [S, R] [m/s]) of every run (moments), in chunks of
+    `chunk` runs of one length (the last chunk padded with copies, so each length compiles once),
+    with a progress bar over the runs."""
     order = sorted(range(len(runs)), key=lambda i: durations[i])
     A = np.zeros((len(model.thetas), len(runs), model.n_q, model.n_q))
-    S = np.zeros_like(A)
+    D = np.zeros_like(A)
+    top = np.zeros((len(model.thetas), len(runs)))
     bar = progress_bar(len(runs), "information", "run") if progress else None
     i = 0
     while i < len(order):
         same = [j for j in order[i:i + chunk] if durations[j] == durations[order[i]]]
-        idx = same + [same[-1]] * (chunk - len(same))
-        a, s = _chunk(model, [runs[j] for j in idx], [durations[j] for j in idx])
-        A[:, same], S[:, same] = a[:, :len(same)], s[:, :len(same)]
+        idx = same + [same[-1]] * (min(chunk, len(runs)) - len(same))
+        a, d, v = _chunk(model, [runs[j] for j in idx], [durations[j] for j in idx])
+        A[:, same], D[:, same], top[:, same] = a[:, :len(same)], d[:, :len(same)], v[:, :len(same)]
         i += len(same)
         if bar is not None:
             bar.update(len(same))
     if bar is not None:
         bar.close()
-    return A, S
+    return A, D, top
 
 
 def _settings_fn(candidate: cand.Candidate, keys: tuple, problem):
@@ -218,33 +225,27 @@ def refinable(candidate: cand.Candidate) -> tuple:
 def traced(model: Model, candidate: cand.Candidate, keys: tuple):
     """info(values [m]) -> (A [S, Q, Q], S [S, Q, Q]) of the candidate with its settings `keys` at
     values, differentiable in values (forward mode through the rollouts; the road disturbance's
-    speed scale is held at the unrefined run's)."""
+    speed scale is held at the unrefined run's, v_max at model.speed_max)."""
     d = duration_s(candidate.run)
     problem = _problem(model, [candidate.run], [d])
     X = jnp.asarray(problem.x0(model.thetas))
     apply = _settings_fn(candidate, keys, problem)
     mask = jnp.asarray(problem.arrays.mask)[0, :1]
-    v = [speeds(model, [candidate.run], [d], theta, mask.shape[1]) for theta in model.thetas]
+    _, y0 = residuals.evaluate(problem, X, with_jacobian=False)
+    speed = jnp.asarray(y0[:, 1, :1])
 
     def info(values):
         arrays = apply(values)
         C, R, N = arrays.mask.shape
 
-        def one(x, speed):
+        def one(x, v):
             J, y = residuals.jacobian(problem.static, x, arrays)
-            a, s = moments(model, J.reshape(C, R, N, -1)[0, :1], y[0, :1], mask, speed)
-            return a[0], s[0]
+            a, dd = moments(model, J.reshape(C, R, N, -1)[0, :1], y[0, :1], mask, v)
+            return a[0], score(model, a, dd)[0]
 
-        return jax.vmap(one)(X, jnp.asarray(np.stack(v)))
+        return jax.vmap(one)(X, speed)
 
     return info
-
-
-def of_dataset(model: Model, ds: Dataset, chunk: int = 64, progress: bool = True):
-    """(A [S, Q, Q], S [S, Q, Q]) of the runs already driven: each over its own log's span."""
-    runs = list(ds.runs)
-    A, S = information(model, runs, [r.duration_s for r in runs], chunk=min(chunk, len(runs)), progress=progress)
-    return A.sum(axis=1), S.sum(axis=1)
 
 
 def log_dt(ds: dataset.Dataset | None, rate_hz: float) -> float:

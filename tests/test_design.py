@@ -35,7 +35,8 @@ def test_fisher_information_of_a_linear_gaussian_model_is_JtJ_over_sigma2_and_it
     J = X / sigma  # residual rows weighted by 1 / sigma, as residuals.py builds them
     model = information.Model(None, (None,) * P, np.zeros((1, P)), False, False, sigma,
                               {"white_Nm": sigma, "road_Nm": 0.0, "road_band_Hz": [0.5, 3.0]}, 0.01, 0.01, 1.0)
-    A, S = information.moments(model, jnp.asarray(J), jnp.zeros(X.shape[:2]), jnp.ones(X.shape[:2]), jnp.ones(X.shape[:2]))
+    A, D = information.moments(model, jnp.asarray(J), jnp.zeros(X.shape[:2]), jnp.ones(X.shape[:2]), jnp.ones(X.shape[:2]))
+    S = information.score(model, A, D)
     A_total = np.asarray(A).sum(axis=0)
     np.testing.assert_allclose(A_total, sum(x.T @ x for x in X) / sigma**2, rtol=1e-12)
     np.testing.assert_allclose(np.asarray(S), np.asarray(A), rtol=1e-12)  # white noise at sigma: B = A
@@ -77,7 +78,8 @@ def test_road_term_is_the_expected_score_covariance_of_synths_noise_under_the_fi
     speed = np.minimum(t / 8.0, 1.0) * 1.3
     model = information.Model(None, (None,) * 2, np.zeros((1, 2)), False, False, sigma,
                               {"white_Nm": 0.0, "road_Nm": rho, "road_band_Hz": band}, dt, dt, 1.3, bandwidth)
-    _, S = information.moments(model, jnp.asarray(J[None]), jnp.zeros((1, N)), jnp.ones((1, N)), jnp.asarray(speed[None]))
+    S = information.score(model, *information.moments(model, jnp.asarray(J[None]), jnp.zeros((1, N)), jnp.ones((1, N)),
+                                                      jnp.asarray(speed[None])))
     rng = np.random.default_rng(3)
     draws = [rho * speed / 1.3 * synth._band_noise(rng, N, band, 1.0 / dt) / sigma for _ in range(3000)]
     if bandwidth is None:
