@@ -18,7 +18,8 @@ soft: the sand campaign (data/ewh35/campaign-sand, its vehicle at its values): t
 identifiability report names for the default Bekker free set (tan(phi) + c / (p_i + p_c)), the
 'target' criterion on its parts c_Pa and phi_deg, and whether the proposed runs separate them (the
 predicted correlation of the two and their relative sds before and after, and the best single
-candidate's).
+candidate's); why not (the static patch against the tire's width, docs/model.md section 6.7), and
+runs with blocks of 15 and 30 t (HEAVY, outside the crew's candidates) that widen the patch.
 """
 
 from __future__ import annotations
@@ -47,11 +48,12 @@ def _space(extra_runs=()):
 
 
 def _information(source, space, config, ds=None):
-    """(model, criterion, A0, B0 [S, Q, Q] of ds's runs, A, B [S, R, Q, Q] of every candidate)."""
+    """(model, criterion, A0, B0 [S, Q, Q] of ds's runs, A, B [S, R, Q, Q] of every candidate), v_max
+    over them all."""
     from tdyn.identify import design_job
 
     model, cands, _, criterion = design_job.prepare(source, space, config)
-    model, A0, B0, A, B = design_job.programme_information(model, cands, ds, progress=False)
+    model, A0, B0, A, B = design_job.programme_information(model, cands, ds, progress=False).moments(model)
     return model, criterion, A0, B0, A, B
 
 
@@ -95,6 +97,7 @@ def _fit(folder, out):
     from tdyn.identify import job
 
     res = job.fit(folder, out, progress=False)
+    print(f"  {Path(folder).name}: {res['covariance_method']}", file=sys.stderr, flush=True)
     return {n: p["ci95"][1] - p["ci95"][0] for n, p in res["parameters"].items()}
 
 
@@ -139,30 +142,60 @@ def _pair_stats(C, i, j):
     return np.sqrt(C[i, i]), np.sqrt(C[j, j]), C[i, j] / np.sqrt(C[i, i] * C[j, j])
 
 
+HEAVY = {"protocol": "straight", "pedal": 0.3, "block_mass_kg": [15000.0, 30000.0], "block_x_m": [0.2, 2.6]}
+
+
+def _patch(vehicle, space):
+    """(the widest static patch Y / B over the candidates, their largest static wheel load [N], the wheel
+    load at which the patch reaches the tire's width [N]): tire.contact at the static axle loads."""
+    import jax.numpy as jnp
+
+    from tdyn import tire
+    from tdyn.params import load_vehicle
+
+    p = load_vehicle(vehicle)
+    L, m, xg, g = float(p.body.wheelbase_m), float(p.body.mass_kg), float(p.body.cog_x_m), 9.81
+    loads = []
+    for c in space:
+        mb, xb = (c.run.added_mass[-1]["mass_kg"], c.run.added_mass[-1]["x_m"]) if c.run.added_mass else (0.0, 0.0)
+        loads += [g * (m * (L - xg) + mb * (L - xb)) / L / 2, g * (m * xg + mb * xb) / L / 2]
+    W = max(loads)
+    width = lambda w: float(tire.contact(p.tire, jnp.asarray(w)).Y / p.tire.section_width_m)
+    grid = np.linspace(W, 20 * W, 400)
+    full = grid[np.argmax([width(w) > 0.999 for w in grid])]
+    return width(W), W, full
+
+
 def soft(k: int) -> None:
-    from tdyn.identify import dataset, design, design_job
+    from tdyn.identify import candidates, dataset, design, design_job
 
     ds = dataset.load(EWH / "campaign-sand")
-    space = _space()
+    crew = _space()
+    space = crew + candidates.space([HEAVY], "heavy blocks")
     parts = ("ground.c_Pa", "ground.phi_deg")
     config = design_job.DesignConfig(criterion="target", targets=parts, noise=str(EWH / "campaign-sand/noise.toml"))
     model, crit, A0, B0, A, B = _information(EWH / "campaign-sand", space, config, ds)
     names = [f.name for f in model.free]
     i, j = names.index(parts[0]), names.index(parts[1])
-    n = len(space)
-    steps = design.greedy(crit, A0, B0, A, B, k)
+    n = len(crew)
+    steps = design.greedy(crit, A0, B0, A[:, :n], B[:, :n], k)
     stats = lambda idx: _pair_stats(_relative_cov(model, crit, A0, B0, A, B, idx), i, j)
-    before, after = stats([]), stats([s["index"] for s in steps])
-    single = [stats([c]) for c in range(n)]
-    best = int(np.argmin([abs(s[2]) for s in single]))
+    single = [stats([c]) for c in range(len(space))]
+    best = int(np.argmin([abs(s[2]) for s in single[:n]]))
+    ratio, W, full = _patch(EWH / "vehicle-sand.toml", crew)
     print(f"# design acceptance: soft soil (benchmarks/design_acceptance.py soft)\n")
     print(f"- data/ewh35/campaign-sand's 9 runs at data/ewh35/vehicle-sand.toml's values, free {', '.join(names)}; "
           f"the lump tan(phi) + c / (p_i + p_c); 'target' criterion on {parts[0]} and {parts[1]}, {k} runs "
-          f"from {n} candidates")
+          f"from the {n} candidates of data/ewh35/candidates.toml")
     fmt = lambda s: f"sd(c) {s[0]:.3g}, sd(phi) {s[1]:.3g} (relative), corr(c, phi) {s[2]:+.4f}"
-    print(f"- the campaign: {fmt(before)}")
-    print(f"- + {', '.join(space[s['index']].run.id for s in steps)}: {fmt(after)}")
-    print(f"- the single candidate that lowers |corr| most, {space[best].run.id}: {fmt(single[best])}")
+    print(f"- the campaign: {fmt(stats([]))}")
+    print(f"- + {', '.join(space[s['index']].run.id for s in steps)}: {fmt(stats([s['index'] for s in steps]))}")
+    print(f"- the candidate that lowers |corr| most alone, {space[best].run.id}: {fmt(single[best])}")
+    print(f"- why: c X Y + W tan(phi) = W (c / (p_i + p_c) + tan(phi)) while the patch is narrower than the tire; "
+          f"the candidates' largest static wheel load {W / 1e3:.1f} kN gives Y / B = {ratio:.2f}; the patch "
+          f"reaches the tire's width at {full / 1e3:.0f} kN per wheel")
+    for c in range(n, len(space)):
+        print(f"- outside the crew's candidates, {space[c].run.id}: {fmt(single[c])}")
 
 
 def main(argv=None):

@@ -163,18 +163,40 @@ def _priors(model: information.Model) -> np.ndarray:
     return out
 
 
-def programme_information(model: information.Model, cands, ds, chunk: int = information.CHUNK, progress: bool = True):
-    """The dataset's runs and the candidates in one pass (one compile per run length): (the model with
-    speed_max the top simulated speed over them all [m/s], A0, B0 [S, Q, Q] of the dataset's runs
-    and the priors, A, B [S, R, Q, Q] of the candidates; B the score covariance, information.score)."""
+@dataclasses.dataclass(frozen=True)
+class Programme:
+    """The information of the dataset's runs and the candidates (programme_information): the priors'
+    prior [S, Q, Q]; A0, D0 [S, Q, Q] summed over the dataset's runs and top0 [S] their top speed
+    [m/s]; A, D [S, R, Q, Q] and top [S, R] of the candidates (information.moments)."""
+
+    prior: np.ndarray
+    A0: np.ndarray
+    D0: np.ndarray
+    top0: np.ndarray
+    A: np.ndarray
+    D: np.ndarray
+    top: np.ndarray
+
+    def moments(self, model: information.Model, chosen=None):
+        """(the model with speed_max v_max, A0, B0 [S, Q, Q] with the priors, A, B [S, R, Q, Q]), B the
+        score covariance (information.score) at v_max, synth's top speed of the programme: over the
+        dataset's runs and the candidates `chosen` (default: every candidate)."""
+        top = self.top if chosen is None else self.top[:, list(chosen)]
+        model = dataclasses.replace(model, speed_max=float(max(np.max(self.top0, initial=0.0), np.max(top))) or 1.0)
+        return (model, self.prior + self.A0, self.prior + information.score(model, self.A0, self.D0), self.A,
+                information.score(model, self.A, self.D))
+
+
+def programme_information(model: information.Model, cands, ds, chunk: int = information.CHUNK,
+                          progress: bool = True) -> Programme:
+    """The dataset's runs and the candidates in one pass (one compile per run length)."""
     driven = list(ds.runs) if ds is not None else []
     runs = driven + [c.run for c in cands]
     durations = [r.duration_s for r in driven] + [information.duration_s(c.run) for c in cands]
     A, D, top = information.information(model, runs, durations, chunk, progress)
-    model = dataclasses.replace(model, speed_max=float(np.max(top)) or 1.0)
-    S = information.score(model, A, D)
-    n, prior = len(driven), _priors(model)
-    return model, prior + A[:, :n].sum(axis=1), prior + S[:, :n].sum(axis=1), A[:, n:], S[:, n:]
+    n = len(driven)
+    return Programme(_priors(model), A[:, :n].sum(axis=1), D[:, :n].sum(axis=1), top[:, :n].max(axis=1, initial=0.0),
+                     A[:, n:], D[:, n:], top[:, n:])
 
 
 def run_design(source, candidate_space, out, config: DesignConfig = DesignConfig(), fit_dir=None,
@@ -187,9 +209,10 @@ def run_design(source, candidate_space, out, config: DesignConfig = DesignConfig
     if not 1 <= config.runs <= len(cands):
         raise design.DesignError(f"= {config.runs}: choose between 1 and the {len(cands)} candidates", "runs")
     t1 = time.perf_counter()
-    model, A0, B0, A, B = programme_information(model, cands, ds, config.chunk, progress)
+    prog = programme_information(model, cands, ds, config.chunk, progress)
     t_info = time.perf_counter() - t1
-    steps = design.greedy(criterion, A0, B0, A, B, config.runs)
+    steps = design.greedy(criterion, *prog.moments(model)[1:], config.runs)
+    model, A0, B0, A, B = prog.moments(model, [s["index"] for s in steps])
     chosen = [cands[s["index"]] for s in steps]
     infos = [(A[:, s["index"]], B[:, s["index"]]) for s in steps]
     refined = [_refine(model, criterion, A0, B0, chosen, infos, j, config.refine_steps) for j in range(len(chosen))]

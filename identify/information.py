@@ -16,7 +16,8 @@ of the inverse is unchanged), J~ = J - mean_k J. The run contributes
 
 with w the white noise and rho the road disturbance of synth's noise model (identify/synth.py):
 band-limited unit-RMS noise b (autocorrelation R) scaled by a_k = |v_k| / v_max, the simulated
-speed (synth.simulate_runs) over the top speed of the programme. The lag sum is the expectation
+speed (the model's vehicle_speed_mps, the channel synth logs and scales by, here a masked second
+channel of the Jacobian's rollout) over the top speed of the programme. The lag sum is the expectation
 of the fit's Newey-West score covariance (section 6.6) at its bandwidth B (log samples, here B h
 grid steps) with its Bartlett weights beta; without a bandwidth (B = None) every lag counts with
 weight 1, the exact covariance. The predicted covariance of a programme is C_u = A^-1 S A^-1 with A
@@ -36,7 +37,7 @@ import numpy as np
 
 from tdyn import steering
 from tdyn.identify import candidates as cand
-from tdyn.identify import dataset, residuals, synth
+from tdyn.identify import dataset, residuals
 from tdyn.identify.dataset import Dataset, Run
 from tdyn.params import VehicleParams, added_masses, set_field
 from tdyn.progress import bar as progress_bar
