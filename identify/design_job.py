@@ -182,7 +182,7 @@ class Programme:
         score covariance (information.score) at v_max, synth's top speed of the programme: over the
         dataset's runs and the candidates `chosen` (default: every candidate)."""
         top = self.top if chosen is None else self.top[:, list(chosen)]
-        model = dataclasses.replace(model, speed_max=float(max(np.max(self.top0, initial=0.0), np.max(top))) or 1.0)
+        model = dataclasses.replace(model, speed_max=float(max(np.max(self.top0, initial=0.0), np.max(top, initial=0.0))) or 1.0)
         return (model, self.prior + self.A0, self.prior + information.score(model, self.A0, self.D0), self.A,
                 information.score(model, self.A, self.D))
 
@@ -212,12 +212,13 @@ def run_design(source, candidate_space, out, config: DesignConfig = DesignConfig
     prog = programme_information(model, cands, ds, config.chunk, progress)
     t_info = time.perf_counter() - t1
     steps = design.greedy(criterion, *prog.moments(model)[1:], config.runs)
+    before = prog.moments(model, [])[1:3]
     model, A0, B0, A, B = prog.moments(model, [s["index"] for s in steps])
     chosen = [cands[s["index"]] for s in steps]
     infos = [(A[:, s["index"]], B[:, s["index"]]) for s in steps]
     refined = [_refine(model, criterion, A0, B0, chosen, infos, j, config.refine_steps) for j in range(len(chosen))]
     chosen, infos = [r[0] for r in refined], [r[1] for r in refined]
-    result = design_report.result(model, criterion, cands, steps, chosen, infos, A0, B0, ds)
+    result = design_report.result(model, criterion, cands, steps, chosen, infos, A0, B0, ds, before)
     result.update(config=dataclasses.asdict(config), source=str(source), fit=str(fit_dir) if fit_dir else None,
                   candidates=len(cands), information_s=t_info, wall_s=time.perf_counter() - t0,
                   refined=[r[2] for r in refined])

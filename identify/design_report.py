@@ -25,11 +25,14 @@ def _programme_stats(model, criterion, A, B) -> tuple[float, np.ndarray, float]:
     return float(design.value(criterion, A, B)), widths, logdet
 
 
-def result(model, criterion, cands, steps, chosen, infos, A0, B0, ds) -> dict:
-    """design.json's value: the parameters, the programme before the design and after each run."""
+def result(model, criterion, cands, steps, chosen, infos, A0, B0, ds, before=None) -> dict:
+    """design.json's value: the parameters, the programme before the design (`before`: its (A, B) at
+    its own top speed; default A0, B0) and after each run (A0, B0 and the runs' infos at the top speed
+    of the dataset's runs and all the chosen ones, synth's v_max when it simulates them together)."""
     names = [f.name for f in model.free]
-    value0, widths0, logdet0 = _programme_stats(model, criterion, A0, B0)
-    rows, A, B, current = [], A0, B0, value0
+    first = _programme_stats(model, criterion, A0, B0)
+    value0, widths0, logdet0 = _programme_stats(model, criterion, *before) if before is not None else first
+    rows, A, B, current = [], A0, B0, first[0]
     for step, c, (a, b) in zip(steps, chosen, infos):
         A, B = A + a, B + b
         value, widths, logdet = _programme_stats(model, criterion, A, B)
