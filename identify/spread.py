@@ -1,4 +1,4 @@
-"""Fits spread over the processes of a `jax.distributed` job (docs/model.md section 6.8): the starts of one
+"""Fits spread over the processes of a `jax.distributed` job (docs/model.md section 6.9): the starts of one
 multistart fit dealt in blocks over the processes, or a fleet of datasets (one vehicle each) dealt over
 them, each fitted into its own output folder.
 

@@ -1,4 +1,4 @@
-"""Fits over the processes of a `jax.distributed` job (docs/model.md section 6.8), on localhost (CPU,
+"""Fits over the processes of a `jax.distributed` job (docs/model.md section 6.9), on localhost (CPU,
 gloo collectives): a multistart fit with its starts spread over two processes gives the one-process
 fit.json bit for bit (but its wall time), and a fleet of two datasets fitted by two processes gives each
 its own folder with the one-process result.
