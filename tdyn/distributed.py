@@ -15,6 +15,8 @@ because the JAX distributed service detected fatal errors". On the CPU the colle
 
 from __future__ import annotations
 
+import itertools
+
 import jax
 import numpy as np
 
@@ -50,25 +52,37 @@ def _lost(what: str, err: Exception) -> ProcessLost:
                        f"{what} ({detail})")
 
 
+BARRIER_TIMEOUT_MS = 7 * 24 * 3600 * 1000  # a barrier waits for slow peers as long as the job runs [ms]
+_BARRIERS = itertools.count()  # every process meets the barriers in one order: the k-th has one id everywhere
+
+
 def barrier(name: str) -> None:
     """Wait until every process of the job gets here (nothing to wait for in a single process);
-    ProcessLost when one has stopped."""
+    ProcessLost when one has stopped.
+
+    The wait is the coordination service's barrier (the runtime's key-value service), not a device
+    collective: a gloo collective gives up when a peer comes more than about two minutes later (its
+    rendezvous timeout), which one process compiling or fitting a bigger share easily is. A lost
+    peer still ends the wait, through the heartbeat. JAX exposes that barrier only on its private
+    distributed client (jax._src.distributed), hence the import."""
     if jax.process_count() == 1:
         return
-    from jax.experimental import multihost_utils
+    from jax._src import distributed as runtime
 
     try:
-        multihost_utils.sync_global_devices(name)
+        runtime.global_state.client.wait_at_barrier(f"{name}#{next(_BARRIERS)}", BARRIER_TIMEOUT_MS)
     except Exception as err:  # the runtime reports a lost peer as ValueError or JaxRuntimeError
         raise _lost(f"the barrier {name!r}", err) from None
 
 
 def gather(a: np.ndarray) -> np.ndarray:
-    """[processes, ...]: the same-shaped host array of every process, stacked in process order."""
+    """[processes, ...]: the same-shaped host array of every process, stacked in process order. The
+    processes meet at a barrier first, so the collective starts with every peer present."""
     if jax.process_count() == 1:
         return np.asarray(a)[None]
     from jax.experimental import multihost_utils
 
+    barrier("tdyn.gather")
     try:
         return np.asarray(multihost_utils.process_allgather(np.asarray(a)))
     except Exception as err:
