@@ -33,8 +33,8 @@ def solve_dense(Amat, b):
     getrf/getrs on the CPU, the batched kernels on a GPU).
 
     One call factorises once for every column of b. Gaussian elimination unrolled in the traced
-    program, the earlier implementation, added a third to the step's program and its compile time
-    (docs/model.md section 3.7 gives the figures); the results agree to rounding.
+    program, the earlier implementation, made the step's program a third larger and its compile
+    about 10 % longer (docs/model.md section 3.7 gives the figures); the results agree to rounding.
     """
     return jnp.linalg.solve(Amat, b)
 
