@@ -22,6 +22,7 @@ import numpy as np
 
 from tdyn import files, reading, scenario, simulate, steady, steering, sweep
 from tdyn.params import VehicleParams, set_field, stack, with_added_masses
+from tdyn.vehicle import initial_state
 
 STUDIES = ("paper2019",)  # the published studies `tdyn study` reproduces
 LOR = (3, 4, 5, 6, 7)  # a of a:b = x_g : (L - x_g), in tenths
@@ -247,21 +248,27 @@ def _startup_finding(base: dict, pub: dict):
             bool(r["direct_peak_ratio"] >= 2.0 and r["procedure_peak_ratio"] <= 1.25))
 
 
-def startup(params: VehicleParams) -> dict[str, float]:
-    """Peak over steady front-axle torque of the working cycle from rest on the file's (hydrostatic)
-    drive, for the seed's direct start and its test procedure (docs/model.md section 11.1): one
-    vmapped rollout of both, to 2 s past the procedure's ramp; the steady value is the direct start's
-    at the end."""
+def startup_torques(params: VehicleParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t [N] [s], front-axle torque [N m] of the direct start [N], of the test procedure [N]): the
+    working cycle from rest on the file's (hydrostatic) drive at its own time step, for the seed's
+    direct start and its test procedure (docs/model.md section 11.1), one vmapped rollout of both to
+    2 s past the procedure's ramp."""
     dt = float(params.sim.dt_s)
     horizon = scenario.TEST_IDLE_S + scenario.TEST_RAMP_S + 2.0
     runs = [scenario.working_cycle(horizon, dt, idle_s=0.0, ramp_s=0.0), scenario.working_cycle(horizon, dt)]
-    inputs = stack(runs)
-    s0 = simulate.initial_state(params, jax.tree.map(lambda a: a[0], runs[0]))
-    _, out = simulate.batch_rollout(params, s0, inputs, in_axes=(None, None, 0))
+    s0 = initial_state(params, jax.tree.map(lambda a: a[0], runs[0]))
+    _, out = simulate.batch_rollout(params, s0, stack(runs), in_axes=(None, None, 0))
     front = np.asarray(jax.device_get(out[T[0]]))
-    steady_Nm = float(front[0, -1])
-    return {"steady_front_Nm": steady_Nm, "direct_peak_ratio": float(front[0].max() / steady_Nm),
-            "procedure_peak_ratio": float(front[1].max() / steady_Nm)}
+    return scenario.times(horizon, dt), front[0], front[1]
+
+
+def startup(params: VehicleParams) -> dict[str, float]:
+    """Peak over steady front-axle torque of the direct start and of the test procedure
+    (startup_torques); the steady value is the direct start's at the end."""
+    _, direct, procedure = startup_torques(params)
+    steady_Nm = float(direct[-1])
+    return {"steady_front_Nm": steady_Nm, "direct_peak_ratio": float(direct.max() / steady_Nm),
+            "procedure_peak_ratio": float(procedure.max() / steady_Nm)}
 
 
 FINDING_RULES = {"lor-front-rises": _lor_finding, "lar-drift": _lar_finding, "fws-front-dragged": _fws_finding,

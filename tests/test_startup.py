@@ -9,7 +9,7 @@ import pytest
 
 import tdyn
 from conftest import VEHICLE
-from tdyn import experiment, scenario
+from tdyn import experiment, scenario, study
 from tdyn.identify import residuals, synth
 
 P = tdyn.load_vehicle(VEHICLE)
@@ -18,16 +18,15 @@ START_S = scenario.TEST_IDLE_S + scenario.TEST_RAMP_S
 HORIZON_S = START_S + 2.0  # just past the test procedure's ramp, whose peak lies before its end
 
 
-def front_axle_torque(inputs) -> np.ndarray:
-    """The front-axle torque [N m] of a rollout from rest [N]."""
-    s0 = tdyn.initial_state(P, jax.tree.map(lambda a: a[0], inputs))
-    _, out = tdyn.rollout(P, s0, inputs)
-    return np.asarray(jax.device_get(out["front_axle_torque_Nm"]))
+@pytest.fixture(scope="module")
+def torques():
+    """(t, direct start, test procedure) from the study's own rollouts (tdyn.study.startup_torques)."""
+    return study.startup_torques(P)
 
 
 @pytest.fixture(scope="module")
-def direct():
-    return front_axle_torque(scenario.working_cycle(HORIZON_S, DT, idle_s=0.0, ramp_s=0.0))
+def direct(torques):
+    return torques[1]
 
 
 @pytest.fixture(scope="module")
@@ -41,12 +40,18 @@ def test_finding_startup_spike_direct_start_reaches_twice_the_steady_front_axle_
     assert np.max(direct) >= 2.0 * steady_Nm  # 3.8x: the acceleration torque at the relief pressure
 
 
-def test_finding_startup_spike_seed_test_procedure_stays_within_1_25x_of_steady(steady_Nm):
-    t = scenario.times(HORIZON_S, DT)
-    torque = front_axle_torque(scenario.working_cycle(HORIZON_S, DT))
+def test_finding_startup_spike_seed_test_procedure_stays_within_1_25x_of_steady(torques, steady_Nm):
+    t, _, torque = torques
     assert np.max(np.abs(torque[t <= scenario.TEST_IDLE_S])) < 1.0  # at rest while the engine idles
     assert np.max(torque) <= 1.25 * steady_Nm  # 1.19x
     assert torque[-1] == pytest.approx(steady_Nm, rel=0.01)
+
+
+def test_the_study_reports_these_peaks(torques, steady_Nm):
+    r = study.startup(P)
+    assert r["steady_front_Nm"] == steady_Nm
+    assert r["direct_peak_ratio"] == np.max(torques[1]) / steady_Nm >= 2.0
+    assert r["procedure_peak_ratio"] == np.max(torques[2]) / steady_Nm <= 1.25
 
 
 def _start(inputs, dt_s, end_s=START_S + 1.0):
