@@ -4,7 +4,9 @@ A run r (a candidate, or a run already in the dataset) is simulated from rest by
 (residuals.build on an in-memory dataset whose logs are zero, residuals.evaluate): its weighted
 residual rows J_r [N, P] = d(y_model / sigma) / du, u the optimiser's unconstrained parameters
 (identify/parameters.py), on the design grid of step dt (coarser than the log: the information is
-a sum over samples, so it is scaled by h = dt / dt_log, the number of log samples per grid step). With
+a sum over samples, so it is scaled by h = dt / dt_log, the number of log samples per grid step).
+A run's idle phase is not simulated: the machine stands with the drive off, so its rows are zero;
+its samples still count in the offset's mean (`_standing`). With
 a fitted common gain, the column y_model / sigma is added; a fitted sensor offset of the run is
 profiled out by centring the rows over the logged samples (Frisch-Waugh-Lovell: the physical block
 of the inverse is unchanged), J~ = J - mean_k J. The run contributes
@@ -78,6 +80,18 @@ def duration_s(run: Run) -> float:
     return residuals.cycle_timeline(run.settings).duration_s
 
 
+def _standing(run: Run, duration: float, dt: float) -> tuple[Run, float, int]:
+    """(the run with its idle phase cut to under one grid step, the simulated length [s], the grid
+    samples cut). At idle the machine stands with the drive off: its torque stays below 0.01 N m
+    whatever the parameters, so those rows of J are zero and are not simulated (the run starts from
+    rest where its command does); they still count in the offset's mean (moments)."""
+    k = int(math.floor(run.settings.get("idle_s", 0.0) / dt + 1e-9))
+    if k == 0:
+        return run, duration, 0
+    settings = {**run.settings, "idle_s": max(run.settings["idle_s"] - k * dt, 0.0)}
+    return dataclasses.replace(run, settings=settings), duration - k * dt, k
+
+
 def _dataset(runs: list[Run], durations: list[float], model: Model) -> Dataset:
     """An in-memory dataset of the runs with zero logs over [0, duration] on the design grid."""
     logged = []
@@ -88,10 +102,11 @@ def _dataset(runs: list[Run], durations: list[float], model: Model) -> Dataset:
     return Dataset("design", Path("."), Path("."), True, "", model.sigma_Nm, model.dt_s, None, {}, tuple(logged))
 
 
-def _road_kernel(model: Model, N: int) -> np.ndarray:
+def _road_kernel(model: Model, N: int, record: int) -> np.ndarray:
     """beta_l R(l dt) of the module docstring at lags l = 0..L-1 and -(L-1)..-1 (circular order, L = 2N)
-    so that an FFT product of length 2N is the linear lag sum over |l| <= B."""
-    f = np.fft.rfftfreq(N, model.dt_s)
+    so that an FFT product of length 2N is the linear lag sum over |l| <= B; R over the frequency bins
+    of the whole record (`record` >= N samples: synth draws the band noise over the whole log)."""
+    f = np.fft.rfftfreq(record, model.dt_s)
     lo, hi = model.noise["road_band_Hz"]
     fb = f[(f >= lo) & (f <= hi)]
     B = N - 1 if model.bandwidth is None else min(N - 1, int(round(model.bandwidth * model.log_dt_s / model.dt_s)))
@@ -104,20 +119,25 @@ def _road_kernel(model: Model, N: int) -> np.ndarray:
     return out
 
 
-def moments(model: Model, J, y, mask, speed):
+def moments(model: Model, J, y, mask, speed, standing: int = 0):
     """(A [R, Q, Q], D [R, Q, Q]) from the weighted Jacobian J [R, N, P], the model channel y [R, N]
-    [N m], the mask [R, N] and the simulated speed [R, N] [m/s] (jnp, traceable): A the information
-    and D = M^T (K M) h^2 the road term of the module docstring at v_max = 1 m/s (score scales it)."""
+    [N m], the mask [R, N], the simulated speed [R, N] [m/s] (jnp, traceable) and the idle samples
+    before them that were not simulated (`_standing`: zero rows at rest; a number, the same for every
+    run): A the information and D = M^T (K M) h^2 the road term of the module docstring at
+    v_max = 1 m/s (score scales it)."""
     cols = [J] + ([(mask * y / model.sigma_Nm)[..., None]] if model.gain else [])
     Jq = jnp.concatenate(cols, axis=-1)
-    if model.offsets:
-        n = jnp.maximum(jnp.sum(mask, axis=1), 1.0)[:, None, None]
-        Jq = Jq - mask[..., None] * jnp.sum(Jq, axis=1, keepdims=True) / n
     h = model.dt_s / model.log_dt_s
-    A = jnp.einsum("rnq,rnp->rqp", Jq, Jq) * h
+    extra = 0.0
+    if model.offsets:
+        n = jnp.maximum(jnp.sum(mask, axis=1) + standing, 1.0)[:, None, None]
+        mean = jnp.sum(Jq, axis=1, keepdims=True) / n
+        Jq = Jq - mask[..., None] * mean
+        extra = standing * jnp.einsum("rnq,rnp->rqp", mean, mean)
+    A = (jnp.einsum("rnq,rnp->rqp", Jq, Jq) + extra) * h
     N = Jq.shape[1]
     M = jnp.abs(speed)[..., None] * Jq
-    kernel = jnp.fft.rfft(jnp.asarray(_road_kernel(model, N)))
+    kernel = jnp.fft.rfft(jnp.asarray(_road_kernel(model, N, N + standing)))
     KM = jnp.fft.irfft(jnp.fft.rfft(M, n=2 * N, axis=1) * kernel[None, :, None], n=2 * N, axis=1)[:, :N]
     return A, jnp.einsum("rnq,rnp->rqp", M, KM) * h * h
 
@@ -146,15 +166,15 @@ def _problem(model: Model, runs: list[Run], durations: list[float]):
     return dataclasses.replace(problem, static=static, arrays=arrays)
 
 
-def _chunk(model: Model, runs: list[Run], durations: list[float]):
-    """(A [S, R, Q, Q], D [S, R, Q, Q], top speed [S, R] [m/s]) of runs at every parameter sample,
-    one vmapped evaluation."""
+def _chunk(model: Model, runs: list[Run], durations: list[float], standing: int):
+    """(A [S, R, Q, Q], D [S, R, Q, Q], top speed [S, R] [m/s]) of runs (their idle phases cut:
+    `standing` samples each) at every parameter sample, one vmapped evaluation."""
     problem = _problem(model, runs, durations)
     _, J, y = residuals.evaluate(problem, problem.x0(model.thetas))
     C, R, N = np.asarray(problem.arrays.mask).shape
     J = J.reshape(J.shape[0], C, R, N, -1)[:, 0]
     mask = np.asarray(problem.arrays.mask)[0]
-    out = [moments(model, J[s], y[s, 0], mask, y[s, 1]) for s in range(J.shape[0])]
+    out = [moments(model, J[s], y[s, 0], mask, y[s, 1], standing) for s in range(J.shape[0])]
     n = len(runs)
     top = np.max(np.abs(y[:, 1, :n]) * mask[None, :n], axis=-1)
     return np.stack([np.asarray(a)[:n] for a, _ in out]), np.stack([np.asarray(d)[:n] for _, d in out]), top
@@ -162,18 +182,20 @@ def _chunk(model: Model, runs: list[Run], durations: list[float]):
 
 def information(model: Model, runs: list[Run], durations: list[float], chunk: int = CHUNK, progress: bool = True):
     """(A [S, R, Q, Q], D [S, R, Q, Q], top speed [S, R] [m/s]) of every run (moments), in chunks of
-    `chunk` runs of one length (the last chunk padded with copies, so each length compiles once),
-    with a progress bar over the runs."""
-    order = sorted(range(len(runs)), key=lambda i: durations[i])
+    `chunk` runs of one length and idle phase (the last chunk padded with copies, so each compiles
+    once), with a progress bar over the runs. The idle phases are not simulated (`_standing`)."""
+    cut = [_standing(r, d, model.dt_s) for r, d in zip(runs, durations)]
+    runs, key = [c[0] for c in cut], [(c[1], c[2]) for c in cut]
+    order = sorted(range(len(runs)), key=lambda i: key[i])
     A = np.zeros((len(model.thetas), len(runs), model.n_q, model.n_q))
     D = np.zeros_like(A)
     top = np.zeros((len(model.thetas), len(runs)))
     bar = progress_bar(len(runs), "information", "run") if progress else None
     i = 0
     while i < len(order):
-        same = [j for j in order[i:i + chunk] if durations[j] == durations[order[i]]]
+        same = [j for j in order[i:i + chunk] if key[j] == key[order[i]]]
         idx = same + [same[-1]] * (min(chunk, len(runs)) - len(same))
-        a, d, v = _chunk(model, [runs[j] for j in idx], [durations[j] for j in idx])
+        a, d, v = _chunk(model, [runs[j] for j in idx], [key[same[0]][0]] * len(idx), key[same[0]][1])
         A[:, same], D[:, same], top[:, same] = a[:, :len(same)], d[:, :len(same)], v[:, :len(same)]
         i += len(same)
         if bar is not None:
@@ -227,8 +249,8 @@ def traced(model: Model, candidate: cand.Candidate, keys: tuple):
     """info(values [m]) -> (A [S, Q, Q], S [S, Q, Q]) of the candidate with its settings `keys` at
     values, differentiable in values (forward mode through the rollouts; the road disturbance's
     speed scale is held at the unrefined run's, v_max at model.speed_max)."""
-    d = duration_s(candidate.run)
-    problem = _problem(model, [candidate.run], [d])
+    run, d, standing = _standing(candidate.run, duration_s(candidate.run), model.dt_s)
+    problem = _problem(model, [run], [d])
     X = jnp.asarray(problem.x0(model.thetas))
     apply = _settings_fn(candidate, keys, problem)
     mask = jnp.asarray(problem.arrays.mask)[0, :1]
@@ -241,7 +263,7 @@ def traced(model: Model, candidate: cand.Candidate, keys: tuple):
 
         def one(x, v):
             J, y = residuals.jacobian(problem.static, x, arrays)
-            a, dd = moments(model, J.reshape(C, R, N, -1)[0, :1], y[0, :1], mask, v)
+            a, dd = moments(model, J.reshape(C, R, N, -1)[0, :1], y[0, :1], mask, v, standing)
             return a[0], score(model, a, dd)[0]
 
         return jax.vmap(one)(X, speed)

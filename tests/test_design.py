@@ -60,6 +60,26 @@ def test_profiling_out_the_offset_equals_the_schur_complement():
     np.testing.assert_allclose(np.linalg.inv(np.asarray(A)[0]), np.linalg.inv(F)[:P, :P], rtol=1e-9)
 
 
+def test_idle_samples_cut_from_the_rollout_give_the_information_of_the_whole_log():
+    """A run's idle phase is not simulated (information._standing): its rows are zero (the machine
+    stands) but count in the offset's mean; the moments of the cut log with those samples counted
+    equal the moments of the whole log, road term included."""
+    X, sigma = _toy(1)
+    J, k = X[0] / sigma, 7
+    noise = {"white_Nm": sigma, "road_Nm": 2.0 * sigma, "road_band_Hz": [0.5, 3.0]}
+    model = information.Model(None, (None,) * P, np.zeros((1, P)), True, True, sigma, noise, 0.05, 0.01, 1.0)
+    speed = np.linspace(0.2, 1.0, 10)[None]
+    y = np.linspace(-1.0, 2.0, 10)[None]
+    cut = information.moments(model, jnp.asarray(J[None]), jnp.asarray(y), jnp.ones((1, 10)), jnp.asarray(speed), k)
+    pad = lambda a: np.concatenate([np.zeros((1, k) + a.shape[2:]), a], axis=1)
+    whole = information.moments(model, jnp.asarray(pad(J[None])), jnp.asarray(pad(y)), jnp.ones((1, 10 + k)),
+                                jnp.asarray(pad(speed)))
+    for a, b in zip(cut, whole):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-10, atol=1e-12)
+    plain = information.moments(model, jnp.asarray(J[None]), jnp.asarray(y), jnp.ones((1, 10)), jnp.asarray(speed))
+    assert not np.allclose(np.asarray(plain[0]), np.asarray(cut[0]))  # the idle samples do count
+
+
 def _infos(X, sigma):
     A = np.einsum("rnp,rnq->rpq", X, X)[None] / sigma**2
     return A, A.copy()
