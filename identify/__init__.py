@@ -9,6 +9,12 @@
     optimize      the driver: OPTIMIZERS, Options, the loop that steps, checkpoints and resumes
     uncertainty   covariance, intervals, correlations, identifiability (SVD)
     synth         synthetic campaigns with a documented noise model
+    degrade       a clean synthetic campaign degraded as a field logger delivers it (tdyn degrade)
+    sensor        the sensor model of the torque log: gain, delay, zero offset and drift (nuisances)
+    resample      logs of any rate, jittered or with gaps, onto the simulation grid (anti-aliased)
+    logcheck      what `tdyn check` says: the runs, per log rate, jitter, gaps, clipping, a delay estimate
+    adequacy      per-run residual diagnostics and the misfit warning
+    profile       profile-likelihood intervals (`tdyn fit --profile`)
     report        fit.json, the fitted vehicle TOML, plots, the summary table
     job           the fit end to end, as `tdyn fit` runs it: `identify.fit(folder, out, FitConfig(...))`
     spread        fits over the processes of a jax.distributed job: a multistart fit's starts in blocks
@@ -23,7 +29,7 @@ sets it; in a notebook call `jax.config.update("jax_enable_x64", True)` first.
 from tdyn.identify.candidates import read as read_candidates
 from tdyn.identify.candidates import space as candidate_space
 from tdyn.identify.dataset import DatasetError
-from tdyn.identify.dataset import describe as describe_dataset
+from tdyn.identify.logcheck import describe as describe_dataset
 from tdyn.identify.dataset import load as load_dataset
 from tdyn.identify.dataset import programme as read_programme
 from tdyn.identify.design_job import DesignConfig, run_design

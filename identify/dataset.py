@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from tdyn import reading, scenario, steering
+from tdyn.identify import resample
 from tdyn.params import SCHEMA, ParamError
 from tdyn.reading import NotANumber, finite_float, number_text
 from tdyn.vehicle_file import check_partial
@@ -44,6 +45,10 @@ ADDED = {"added_mass_kg": "mass_kg", "added_x_m": "x_m", "added_y_m": "y_m", "ad
 MIN_PEAK_TORQUE_NM = 50.0
 MAX_TORQUE_NM = 1e5
 DEFAULT_SIGMA_NM = 10.0
+# The fit's default simulation grid [s] for time series, whatever the log rate (docs/model.md section
+# 6.10; benchmarks/grid.py: the seed programme's front-axle torque 3.4 N m RMS from a 2 ms grid's,
+# against 1.3 at 5 ms and 7.3 at 20 ms; the cost of a fit is proportional to 1 / dt).
+FIT_DT_S = 0.01
 
 RUN_NUMBERS = {  # field: (default, lo, hi)
     "radius_m": (None, 1.0, 1000.0),
@@ -58,7 +63,9 @@ RUN_NUMBERS = {  # field: (default, lo, hi)
     "stop_s": (1.5, 0.0, 60.0),
 }
 RUN_KEYS = {"id", "file", "protocol", "radius_convention", "added_mass", "set", "source", *RUN_NUMBERS}
-TOP_KEYS = {"name", "vehicle", "synthetic", "provenance", "sigma_Nm", "dt_s", "truth", "noise", "run"}
+TOP_KEYS = {"name", "vehicle", "synthetic", "provenance", "sigma_Nm", "dt_s", "truth", "noise", "sensor", "run"}
+SENSOR_SWITCHES = ("offset", "drift", "gain")  # [sensor]: true/false each; delay one of SENSOR_DELAYS
+SENSOR_DELAYS = ("off", "shared", "run")
 
 
 class DatasetError(ParamError):
@@ -102,6 +109,7 @@ class Dataset:
     truth: Path | None
     noise: dict
     runs: tuple[Run, ...]
+    sensor: dict = dataclasses.field(default_factory=dict)  # the [sensor] table: which terms to fit
 
     @property
     def targets(self) -> tuple[str, ...]:
@@ -305,6 +313,21 @@ def _truth(root: Path, meta_path: Path, name) -> Path | None:
     return path
 
 
+def _sensor(meta_path: Path, table) -> dict:
+    """The [sensor] table (docs/model.md section 6.10): offset, drift, gain (true/false) and delay
+    ("off", "shared", "run"), each optional."""
+    if not isinstance(table, dict):
+        _err(meta_path, "sensor must be a table ([sensor])")
+    for key, v in table.items():
+        if key in SENSOR_SWITCHES and not isinstance(v, bool):
+            _err(meta_path, f"sensor.{key} = {number_text(v)} must be true or false")
+        elif key == "delay" and v not in SENSOR_DELAYS:
+            _err(meta_path, f"sensor.delay = {number_text(v)} is not one of {', '.join(SENSOR_DELAYS)}")
+        elif key not in (*SENSOR_SWITCHES, "delay"):
+            _err(meta_path, f"unknown sensor field {key!r}; known: {', '.join(SENSOR_SWITCHES)}, delay")
+    return dict(table)
+
+
 def programme(path: str | Path) -> list[dict]:
     """The [[run]] tables of a dataset.toml (a dataset's, or the skeleton `tdyn design` writes) as a
     programme for synth.synthesize: {id, protocol, the RUN_NUMBERS settings, added_mass}, each checked
@@ -367,7 +390,7 @@ def load(folder: str | Path) -> Dataset:
     if len(kinds) > 1:
         _err(meta_path, "mixes steady and time-series runs; put them in two datasets")
     return Dataset(meta["name"], root, vehicle, synthetic, str(meta.get("provenance", "")).strip(), sigma, dt,
-                   truth, dict(meta.get("noise", {})), tuple(runs))
+                   truth, dict(meta.get("noise", {})), tuple(runs), _sensor(meta_path, meta.get("sensor", {})))
 
 
 def check_vehicle(ds: Dataset, params) -> None:
@@ -376,26 +399,10 @@ def check_vehicle(ds: Dataset, params) -> None:
         _err(ds.vehicle, "driveline.drive = 'torque' cannot follow a logged protocol; use 'speed' or 'hydrostatic'")
 
 
-def describe(ds: Dataset, params) -> str:
-    """A listing of the dataset (what `tdyn check` prints): its kind and vehicle, the targets, the
-    residual weight sigma_Nm [N m] and simulation grid dt_s [s] (the dataset's, else the vehicle's
-    sim.dt_s), then one line per run: protocol, radius, duration, samples and peak front-axle torque,
-    or a steady run's points and condition columns."""
-    lines = [f"{ds.root}: dataset {ds.name!r}, {'SYNTHETIC' if ds.synthetic else 'measured'}, vehicle {ds.vehicle}",
-             f"  {len(ds.runs)} runs, targets {', '.join(ds.targets)}; residual weight sigma = {ds.sigma_Nm:g} N m; "
-             f"simulation grid dt = {ds.dt_s or float(params.sim.dt_s):g} s"]
-    for r in ds.runs:
-        if r.steady:
-            lines.append(f"  {r.id:<14} steady      {len(r.points)} points  conditions: {', '.join(r.conditions) or '-'}")
-            continue
-        peak = float(abs(r.channels["front_axle_torque_Nm"]).max())
-        extra = f" R {r.settings['radius_m']:g} m" if "radius_m" in r.settings else ""
-        blocks = f", {len(r.added_mass)} added mass(es)" if r.added_mass else ""
-        lines.append(f"  {r.id:<14} {r.protocol:<5}{extra:<9} {r.duration_s:6.1f} s  {r.time_s.size:6d} samples  "
-                     f"peak |front| {peak:7.0f} N m{blocks}")
-    if ds.truth:
-        lines.append(f"  truth: {ds.truth}")
-    return "\n".join(lines)
+def simulation_dt(ds: Dataset, params, dt_s: float | None = None) -> float:
+    """The fit's simulation grid [s]: dt_s, else the dataset's dt_s, else FIT_DT_S for time series (never
+    the log's rate, nor the vehicle's finer sim.dt_s), the vehicle's sim.dt_s for steady runs."""
+    return float(dt_s or ds.dt_s or (params.sim.dt_s if ds.runs[0].steady else FIT_DT_S))
 
 
 def steps(ds: Dataset, dt_s: float) -> int:
@@ -412,9 +419,9 @@ def steps(ds: Dataset, dt_s: float) -> int:
 def grid(ds: Dataset, dt_s: float) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
     """Resample every time-series run onto the simulation grid t_k = k*dt_s, padded to one length.
 
-    Returns (t [N], values, masks): values[c] [R, N] is target c of ds.targets interpolated onto the
-    grid; masks[c] [R, N] is 1 where the run logged that channel (inside its time span), 0 in the
-    padding.
+    Returns (t [N], values, masks): values[c] [R, N] is target c of ds.targets on the grid, anti-aliased
+    (resample.onto_grid: cell means, gaps masked); masks[c] [R, N] is 1 where the run logged that
+    channel (inside its time span, outside its gaps), 0 elsewhere and in the padding.
     """
     N = steps(ds, dt_s)
     t = np.arange(N) * dt_s
@@ -422,12 +429,8 @@ def grid(ds: Dataset, dt_s: float) -> tuple[np.ndarray, list[np.ndarray], list[n
     for name in ds.targets:
         V, M = np.zeros((len(ds.runs), N)), np.zeros((len(ds.runs), N))
         for i, r in enumerate(ds.runs):
-            if name not in r.channels:
-                continue
-            inside = (t >= r.time_s[0] - 1e-9) & (t <= r.time_s[-1] + 1e-9)
-            V[i] = np.where(inside, np.interp(t, r.time_s, r.channels[name]), 0.0)
-            M[i] = inside
+            if name in r.channels:
+                V[i], M[i] = resample.onto_grid(r.time_s, r.channels[name], t)
         values.append(V)
         masks.append(M)
     return t, values, masks
-

@@ -37,7 +37,7 @@ import numpy as np
 
 from tdyn import steering
 from tdyn.identify import candidates as cand
-from tdyn.identify import dataset, residuals
+from tdyn.identify import dataset, residuals, sensor
 from tdyn.identify.dataset import Dataset, Run
 from tdyn.params import VehicleParams, added_masses, set_field
 from tdyn.progress import bar as progress_bar
@@ -133,8 +133,8 @@ def _problem(model: Model, runs: list[Run], durations: list[float]):
     """The fit's problem of the runs on the design grid, with the speed as a second model channel
     (masked: no residual rows), so that the Jacobian's rollout gives the speed too."""
     try:
-        problem = residuals.build(_dataset(runs, durations, model), model.params, model.free, offsets=False,
-                                  gain=False, dt_s=model.dt_s)
+        problem = residuals.build(_dataset(runs, durations, model), model.params, model.free,
+                                  sensor=sensor.SensorModel(offset=False), dt_s=model.dt_s)
     except ValueError as err:  # steering.angles: a turn too tight for the vehicle
         if isinstance(err, cand.CandidateError):
             raise

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tdyn.identify import dataset, optimize, parameters, report, residuals, uncertainty
+from tdyn.identify import adequacy, dataset, optimize, parameters, profile, report, residuals, sensor, uncertainty
 from tdyn import backend as tdyn_backend
 from tdyn import files, limits, outputs
 from tdyn.identify.fit_state import FitState
@@ -28,15 +28,18 @@ FIT_COPIES = 4  # the Jacobian on the device, on the host, in the step, and the 
 @dataclasses.dataclass(frozen=True)
 class FitConfig:
     """What to fit and how (the library arguments behind `tdyn fit`'s flags): free fields ("name" or
-    "name=LO:HI") and priors ("name=MEAN:SD"), the number of starts, the nuisance parameters (a sensor
-    offset per run, a common gain), the Huber threshold [sigma], the simulation grid dt_s [s], the
+    "name=LO:HI") and priors ("name=MEAN:SD"), the number of starts, the sensor terms (offset and drift per
+    run, a gain, a delay shared or per run; None: as the dataset says), the Huber threshold [sigma], the simulation grid dt_s [s], the
     starting vehicle with overrides, the model backend and the optimiser options."""
 
     free: tuple[str, ...] | None = None  # None: parameters.DEFAULT_FREE (DEFAULT_FREE_BEKKER on soft soil)
     priors: tuple[str, ...] = ()
     multistart: int = 1
-    offsets: bool = True
-    gain: bool = False
+    offsets: bool | None = None  # the sensor terms (docs/model.md section 6.10); None: the dataset's
+    drift: bool | None = None    # [sensor] table, else sensor.MEASURED (measured data) or SYNTHETIC
+    gain: bool | None = None
+    delay: str | None = None     # "off", "shared", "run"
+    profile: bool = False  # profile-likelihood intervals beside the Wald ones (profile.py)
     huber: float | None = None
     dt_s: float | None = None
     vehicle: Path | None = None  # default: the dataset's vehicle
@@ -77,13 +80,20 @@ def prepare(folder, config: FitConfig):
         bekker = [f.name for f in free if f.name.split(".")[1] in BEKKER_ONLY]
         if bekker:
             raise parameters.FreeError(f"{bekker[0]}: a Bekker field, but the vehicle's ground.type is 'hard'", "free")
-    _check_memory(ds, params, free, config)
-    problem = residuals.build(ds, params, free, config.offsets, config.gain, config.huber, config.dt_s, config.backend)
+    model = sensor_model(ds, config)
+    _check_memory(ds, params, free, config, model)
+    problem = residuals.build(ds, params, free, model, config.huber, config.dt_s, config.backend)
     X0 = problem.x0(parameters.multistart(free, params, config.multistart))
     return problem, X0
 
 
-def _check_memory(ds, params, free, config: FitConfig) -> None:
+def sensor_model(ds, config: FitConfig) -> sensor.SensorModel:
+    """The fit's sensor model: the dataset's (sensor.resolve) with the config's terms laid over it."""
+    return sensor.resolve(ds.synthetic, ds.sensor, offset=config.offsets, drift=config.drift, gain=config.gain,
+                          delay=config.delay)
+
+
+def _check_memory(ds, params, free, config: FitConfig, model) -> None:
     """Refuse a fit whose grid, inputs, Jacobians and tangent rollouts (S starts x the data x one tangent
     per free parameter, FIT_COPIES times) would not fit the memory limit; runs shorter than two steps."""
     if ds.runs[0].steady:
@@ -91,7 +101,7 @@ def _check_memory(ds, params, free, config: FitConfig) -> None:
     dt = residuals.simulation_dt(ds, params, config.dt_s)
     N = dataset.steps(ds, dt)
     R, C, S = len(ds.runs), len(ds.targets), config.multistart
-    K = len(free) + (R if config.offsets else 0) + int(config.gain)
+    K = len(free) + len(model.names(range(R)))
     floats = R * N * (limits.INPUT_FLOATS + 2 * C) + FIT_COPIES * S * C * R * N * (len(free) + 1 + K)
     longest = max(ds.runs, key=lambda r: r.duration_s)
     limits.check(floats * limits.FLOAT, f"{ds.root}: {R} runs on a {N:.3g}-step grid (dt = {dt:g} s; run "
@@ -158,6 +168,9 @@ def write_result(problem, X0, config: FitConfig, work: Path, state, best_lineari
                              np.asarray(parameters.to_theta(problem.static.free, X0[:, :P])), same,
                              time.perf_counter() - t0, "fitted_vehicle.toml", theta)
     result["residual_rms_Nm"] = report.residual_rms(tr)
+    result["adequacy"] = adequacy.diagnose(tr, problem.static.sigma)
+    if config.profile:
+        result["profile"] = profile.profile(problem, state.x[best], J, analysis)
     files.write_json(work / "fit.json", result)
     report.plots(work, result, tr)
     return result

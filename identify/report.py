@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from tdyn import files, outputs
-from tdyn.identify import fit_file
+from tdyn.identify import adequacy, fit_file, sensor
+from tdyn.identify.uncertainty import Z95
 from tdyn.params import ParamError, dumps_toml, read_toml
 
 
@@ -84,6 +85,23 @@ def lumped(problem, theta, cov_theta, truth: dict) -> dict:
     return out
 
 
+def nuisance(problem, analysis) -> dict:
+    """fit.json's sensor parameters (docs/model.md section 6.10): per name estimate, stderr, ci95, unit,
+    and truth, error and truth_in_ci95 where the dataset's [noise.sensor_truth] knows it (tdyn degrade)."""
+    known = problem.dataset.noise.get("sensor_truth", {})
+    out = {}
+    for n, v, s in zip(problem.nuisance_names, analysis["nuisance"], analysis["nuisance_stderr"]):
+        se = _f(s)
+        entry = {"estimate": float(v), "stderr": se, "unit": sensor.unit(n),
+                 "ci95": [None, None] if se is None else [float(v) - Z95 * se, float(v) + Z95 * se]}
+        t = sensor.truth(n, known) if isinstance(known, dict) else None
+        if isinstance(t, (int, float)):
+            entry.update(truth=float(t), error=float(v) - t,
+                         truth_in_ci95=bool(se is not None and entry["ci95"][0] <= t <= entry["ci95"][1]))
+        out[n] = entry
+    return out
+
+
 def fit_json(problem, state, best, analysis, options, starts, same, wall_s, fitted_vehicle, finals=None) -> dict:
     free = problem.static.free
     names = [f.name for f in free]
@@ -93,7 +111,8 @@ def fit_json(problem, state, best, analysis, options, starts, same, wall_s, fitt
         est = float(analysis["theta"][i])
         entry = {"estimate": est, "stderr": _f(analysis["stderr"][i]),
                  "ci95": [_f(analysis["ci95"][i, 0]), _f(analysis["ci95"][i, 1])],
-                 "start": float(starts[best, i]), "bounds": [f.lo, f.hi], "transform": f.transform}
+                 "start": float(starts[best, i]), "bounds": [f.lo, f.hi], "transform": f.transform,
+                 "at_bound": analysis["at_bound"][i] or None}
         if f.prior_sd is not None:
             entry["prior"] = {"mean": f.prior_mean, "sd": f.prior_sd}
         if f.name in truth:
@@ -103,8 +122,7 @@ def fit_json(problem, state, best, analysis, options, starts, same, wall_s, fitt
             lo, hi = entry["ci95"]
             entry["truth_in_ci95"] = bool(lo is not None and lo <= t <= hi)
         params[f.name] = entry
-    nuis = {n: {"estimate": float(v), "stderr": _f(s)} for n, v, s in
-            zip(problem.nuisance_names, analysis["nuisance"], analysis["nuisance_stderr"])}
+    nuis = nuisance(problem, analysis)
     return {
         "dataset": str(problem.dataset.root), "vehicle": str(problem.dataset.vehicle),
         "synthetic": problem.dataset.synthetic, "fitted_vehicle": fitted_vehicle,
@@ -135,15 +153,14 @@ def fitted_vehicle_toml(vehicle: Path, estimates: dict) -> str:
 
 
 def traces(problem, y: np.ndarray, x: np.ndarray) -> dict:
-    """Measured and fitted channels [C, R, N] (with the sensor offsets and gain at x), masks, the grid
-    and the labels: what traces.npz holds and the plots draw."""
-    P, n = problem.n_phys, problem.static.n_entries
-    off = x[P:P + n] if problem.static.offsets else np.zeros(n)
-    g = x[-1] if problem.static.gain else 1.0
-    front = np.array([t == "front_axle_torque_Nm" for t in problem.static.targets])[:, None, None]
+    """Measured and fitted channels [C, R, N] (the model through the sensor model at x, sensor.logged),
+    masks, the grid and the labels: what traces.npz holds and the plots draw."""
+    P, n, R = problem.n_phys, problem.static.n_entries, y.shape[1]
+    o, d, g, tau = sensor.split(problem.static.sensor, np.asarray(x[P:], float), R, n)
+    front = np.array([t == "front_axle_torque_Nm" for t in problem.static.targets], float)[:, None, None]
+    model = np.asarray(sensor.logged(problem.static.sensor, y, o, d, g, tau, problem.t, problem.dt_s, front))
     return {"t": problem.t, "measured": np.asarray(problem.arrays.data)[:, :n],
-            "mask": np.asarray(problem.arrays.mask)[:, :n],
-            "model": np.where(front, g * y[:, :n] + off[None, :, None], y[:, :n]),
+            "mask": np.asarray(problem.arrays.mask)[:, :n], "model": model[:, :n],
             "labels": np.array(problem.labels), "targets": np.array(problem.static.targets)}
 
 
@@ -185,17 +202,62 @@ def redraw(folder, fit: dict, tr: dict) -> None:
         plots(work, fit, tr)
 
 
+def profile_lines(prof: dict) -> list[str]:
+    """The summary's profile-likelihood intervals (profile.py), an open end marked '>' or '<'."""
+    if not prof:
+        return []
+    out = ["", "profile-likelihood 95% intervals (beside the Wald ones above):"]
+    for name, p in prof.items():
+        (lo, hi), (olo, ohi) = p["ci95"], p["open"]
+        out.append(f"  {name:<18} [{'<' if olo else ''}{lo:.6g}, {'>' if ohi else ''}{hi:.6g}]  (kappa {p['kappa']:.3g})")
+    return out
+
+
+def sensor_lines(nuisance: dict) -> list[str]:
+    """The summary's lines on the sensor terms: gain and delays each, offsets and drifts by their
+    largest magnitude; a truth where known."""
+    def one(name, v):
+        se = "-" if v["stderr"] is None else f"{v['stderr']:.3g}"
+        truth = f", truth {v['truth']:.6g}" if "truth" in v else ""
+        return f"{name} {v['estimate']:.6g} +- {se} {sensor.unit(name)}{truth}"
+
+    parts = [one(n, v) for n, v in nuisance.items() if not n.startswith(("offset[", "drift["))]
+    for kind in ("offset", "drift"):
+        group = {n: v for n, v in nuisance.items() if n.startswith(kind + "[")}
+        if group:
+            n = max(group, key=lambda k: abs(group[k]["estimate"]))
+            parts.append(f"largest |{kind}| " + one(n, group[n]))
+    return ["", "sensor: " + "; ".join(parts)] if parts else []
+
+
+def adequacy_lines(adequacy: dict) -> list[str]:
+    """The summary's lines on model adequacy (identify/adequacy.py): the warning, or the all-clear."""
+    runs = adequacy.get("runs", {})
+    if not runs:
+        return []
+    white = sum(v["white"] for v in runs.values())
+    worst = max(v["rms_over_sigma"] for v in runs.values())
+    if adequacy["warning"]:
+        return [f"WARNING: {adequacy['warning']}"]
+    return [f"adequacy: the model explains the data in every run (residual RMS at most {worst:.2g} sigma_Nm, no "
+            f"structure); {white} of {len(runs)} runs' residuals white (Ljung-Box), the others correlated in time "
+            "(Newey-West covariance)"]
+
+
 def summary_table(fit: dict) -> str:
     rows = [("parameter", "estimate", "std error", "95% interval", "truth", "error")]
     for name, p in fit["parameters"].items():
         ci = p["ci95"]
-        rows.append((name, f"{p['estimate']:.6g}", "-" if p["stderr"] is None else f"{p['stderr']:.3g}",
+        se = f"at {p['at_bound']} bound" if p.get("at_bound") else "-" if p["stderr"] is None else f"{p['stderr']:.3g}"
+        rows.append((name, f"{p['estimate']:.6g}", se,
                      "-" if ci[0] is None else f"[{ci[0]:.6g}, {ci[1]:.6g}]",
                      f"{p['truth']:.6g}" if "truth" in p else "-",
                      f"{100 * p['error_rel']:+.3f}%" if "error_rel" in p else "-"))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
+    lines += profile_lines(fit.get("profile", {}))
+    lines += sensor_lines(fit.get("nuisance", {}))
     ms = fit["multistart"]
     lines.append("")
     lines.append(f"cost {fit['cost']:.6g} after {fit['iterations']} iterations, stopped on {fit['stop_reason']!r}"
@@ -213,6 +275,7 @@ def summary_table(fit: dict) -> str:
         lines.append(f"  so these are not determined by the data alone: {', '.join(ident['poorly_determined'])}")
     else:
         lines.append("identifiability: every free parameter is determined by the data")
+    lines += adequacy_lines(fit.get("adequacy", {}))
     for note in ident["notes"]:
         lines.append(f"note: {note}")
     for k, v in fit.get("lumped", {}).items():
@@ -320,13 +383,14 @@ def _correlation_plot(out: Path, fit: dict) -> None:
 
 
 def plots(out: Path, fit: dict, tr) -> None:
-    """measured_vs_model.png, residuals.png, cost.png, correlation.png in out, from the traces
-    (the mapping `traces` returns, or traces.npz loaded)."""
+    """measured_vs_model.png, residuals.png, residual_spectrum.png (time series), cost.png, correlation.png in
+    out, from the traces (the mapping `traces` returns, or traces.npz loaded)."""
     t, meas, model, mask = tr["t"], tr["measured"], tr["model"], tr["mask"] > 0
     labels, targets = [str(s) for s in tr["labels"]], [str(s) for s in tr["targets"]]
     if t.size == 1:
         _steady_plots(out, targets, labels, meas, model, mask)
     else:
         _time_series_plots(out, t, labels, meas, model, mask)
+        adequacy.spectrum_plot(out, tr, fit["sigma_Nm"])
     _cost_plot(out, fit)
     _correlation_plot(out, fit)

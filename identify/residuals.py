@@ -8,11 +8,12 @@ series is a rollout from rest; a steady run is one steady state per point (presc
 the run's carrier speed: in a steady state the axle torques do not depend on which source holds it).
 
 The weighted residual of target channel c, run r, sample k is
-    e = mask * (g_c * y_model + o_r * [c is front] - y_measured) / sigma,  g_c = g on the front channel, else 1,
-optionally passed through the Huber function (r = psi(e), sum r^2 / 2 = sum huber(e)), plus one
+    e = mask * (y_log - y_measured) / sigma,
+y_log the sensor model's log of the model channel (sensor.py: gain, delay, offset and drift on the
+front-axle torque channel, docs/model.md section 6.10; the rear channel as modelled), optionally passed through the Huber function (r = psi(e), sum r^2 / 2 = sum huber(e)), plus one
 residual (theta_i - mean_i) / sd_i per Gaussian prior. `evaluate` returns the residuals and their
 Jacobian: forward mode (jax.jacfwd) through the rollouts for the physical parameters, closed form for
-the linear nuisance parameters (offsets, gain), so they cost nothing extra.
+the sensor parameters (offsets, drifts, gain, delay), so they cost nothing extra.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from tdyn.identify import parameters as prm
-from tdyn.identify.dataset import ADDED, Dataset, DatasetError, Run, grid
+from tdyn.identify import sensor as sen
+from tdyn.identify.dataset import ADDED, Dataset, DatasetError, Run, grid, simulation_dt
 from tdyn import backend as tdyn_backend
 from tdyn import scenario, steady, steering
 from tdyn.params import (VehicleParams, added_masses, get_field, pytree_dataclass, set_field, stack,
@@ -75,13 +77,13 @@ class Static:
     free: tuple
     steady: bool
     targets: tuple
-    offsets: bool
-    gain: bool
+    sensor: sen.SensorModel
     sigma: float
     huber: float | None
     n_entries: int  # real batch entries; the batch may be padded to a multiple of the device count
     checkpoint_steps: int | None = None  # rollouts in jax.checkpoint segments (reverse mode: optax)
     backend: tdyn_backend.Backend = tdyn_backend.Planar()  # the model of the time series (substeps set: at_dt)
+    dt_s: float = 0.0  # the grid's step [s] (time series: the sensor model's delay and drift)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,19 +102,16 @@ class Problem:
 
     @property
     def nuisance_names(self) -> tuple:
-        names = tuple(f"offset[{lab}]" for lab in self.labels) if self.static.offsets else ()
-        return names + (("gain",) if self.static.gain else ())
+        return self.static.sensor.names(self.labels)
 
     @property
     def names(self) -> tuple:
         return tuple(f.name for f in self.static.free) + self.nuisance_names
 
     def x0(self, theta) -> np.ndarray:
-        """Optimiser vectors [..., K] for physical starts theta [..., P]: offsets 0, gain 1."""
+        """Optimiser vectors [..., K] for physical starts theta [..., P]: the sensor terms neutral."""
         theta = np.atleast_2d(theta)
-        nuis = np.zeros((theta.shape[0], len(self.nuisance_names)))
-        if self.static.gain:
-            nuis[:, -1] = 1.0
+        nuis = np.tile(self.static.sensor.neutral(self.labels), (theta.shape[0], 1))
         return np.concatenate([prm.to_u(self.static.free, theta), nuis], axis=1)
 
     def n_data(self) -> int:
@@ -137,16 +136,12 @@ def _entries(ds: Dataset, params: VehicleParams):
     return out
 
 
-def simulation_dt(ds: Dataset, params: VehicleParams, dt_s: float | None = None) -> float:
-    """The fit's simulation grid [s]: dt_s, else the dataset's dt_s, else the vehicle's sim.dt_s."""
-    return float(dt_s or ds.dt_s or params.sim.dt_s)
-
-
-def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True, gain: bool = False,
+def build(ds: Dataset, params: VehicleParams, free: tuple, sensor: sen.SensorModel = sen.SYNTHETIC,
           huber: float | None = None, dt_s: float | None = None,
           backend: tdyn_backend.Backend = tdyn_backend.Planar()) -> Problem:
     """The batched problem of a dataset for a vehicle and a free set; the time series roll out on
-    backend (a tdyn.backend object), steady runs need one that solves steady states."""
+    backend (a tdyn.backend object), steady runs need one that solves steady states; sensor: the
+    nuisance terms of the front-axle torque channel (steady targets take none)."""
     if ds.runs[0].steady and not backend.steady:
         raise DatasetError(f"{ds.root}: steady runs are planar steady states; the {backend.name} backend fits "
                            "time series only")
@@ -157,7 +152,7 @@ def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True,
     steady_kind = ds.runs[0].steady
     if steady_kind:
         params = dataclasses.replace(params, driveline=dataclasses.replace(params.driveline, drive="speed"))
-        offsets = False
+        sensor = sen.SensorModel(offset=False)
     dt = simulation_dt(ds, params, dt_s)
     params = set_field(params, "sim.dt_s", dt)
     M = max(1, max(len(e[2]) for e in entries))
@@ -195,8 +190,8 @@ def build(ds: Dataset, params: VehicleParams, free: tuple, offsets: bool = True,
     inputs = stack(inputs)
     arrays = _shard(Arrays(batch, inputs, jnp.asarray(cond_value), jnp.asarray(cond_active), jnp.asarray(data),
                            jnp.asarray(mask)), devices)
-    static = Static(tuple(free), steady_kind, ds.targets, bool(offsets), bool(gain), float(ds.sigma_Nm), huber, n_real,
-                    backend=backend.at_dt(dt))
+    static = Static(tuple(free), steady_kind, ds.targets, sensor, float(ds.sigma_Nm), huber, n_real,
+                    backend=backend.at_dt(dt), dt_s=dt)
     return Problem(ds, params, static, arrays, tuple(e[0] for e in entries[:n_real]), t, dt)
 
 
@@ -237,37 +232,32 @@ def _huber(e, delta):
     return jnp.where(big, jnp.sign(e) * root, e), jnp.where(big, delta / root, 1.0)
 
 
-def _split(static: Static, x, R):
-    P, n = len(static.free), static.n_entries
-    u = x[:P]
-    off = jnp.concatenate([x[P:P + n], jnp.zeros((R - n,), x.dtype)]) if static.offsets else jnp.zeros((R,), x.dtype)
-    g = x[-1] if static.gain else jnp.ones((), x.dtype)
-    return u, off, g
-
-
 def _evaluate(static: Static, x, arrays: Arrays, with_jacobian: bool = True):
     C, R, N = arrays.data.shape
-    u, off, g = _split(static, x, R)
+    P = len(static.free)
+    u = x[:P]
+    o, d, g, tau = sen.split(static.sensor, x[P:], R, static.n_entries)
     model = lambda uu: _model(static, prm.to_theta(static.free, uu), arrays)
     if with_jacobian:
         dy, y = jax.jacfwd(lambda uu: (lambda m: (m, m))(model(uu)), has_aux=True)(u)
     else:
         y = model(u)
     front = jnp.asarray([t == "front_axle_torque_Nm" for t in static.targets], x.dtype)[:, None, None]
-    gain = 1.0 + front * (g - 1.0)  # the offsets and the gain belong to the front-axle torque sensor
+    t = jnp.arange(N, dtype=x.dtype) * static.dt_s
+    taus = front[..., 0] * tau[None, :]  # the sensor model belongs to the front-axle torque sensor
+    ys, dys = sen.delayed(y, taus, static.dt_s) if static.sensor.delay != "off" else (y, jnp.zeros_like(y))
+    gain = 1.0 + front * (g - 1.0)
     m = arrays.mask
-    e = m * (gain * y + front * off[None, :, None] - arrays.data) / static.sigma
+    e = m * (gain * ys + front * (o[None, :, None] + d[None, :, None] * t) - arrays.data) / static.sigma
     psi, dpsi = _huber(e, static.huber) if static.huber else (e, jnp.ones_like(e))
     theta = prm.to_theta(static.free, u)
     priors = [(i, f) for i, f in enumerate(static.free) if f.prior_sd is not None]
     r = jnp.concatenate([psi.reshape(-1)] + [((theta[i] - f.prior_mean) / f.prior_sd)[None] for i, f in priors])
     if not with_jacobian:
         return r, y
-    cols = [(m * gain / static.sigma)[..., None] * dy]
-    if static.offsets:
-        cols.append((m * front / static.sigma)[..., None] * jnp.eye(R, static.n_entries, dtype=x.dtype)[None, :, None, :])
-    if static.gain:
-        cols.append((m * front * y / static.sigma)[..., None])
+    dys_du = sen.delayed_tangents(dy, taus, static.dt_s) if static.sensor.delay != "off" else dy
+    cols = [(m * gain / static.sigma)[..., None] * dys_du]
+    cols += sen.columns(static.sensor, m * front / static.sigma, ys, dys, g, t, static.n_entries)
     J = (dpsi[..., None] * jnp.concatenate(cols, axis=-1)).reshape(C * R * N, -1)
     if priors:
         dth = jax.jacfwd(lambda uu: prm.to_theta(static.free, uu))(u).diagonal()

@@ -101,7 +101,7 @@ def _run(table: dict) -> Run:
                tuple(table.get("added_mass", ())), {}, None, {})
 
 
-def _band_noise(rng, n, band, rate):
+def band_noise(rng, n, band, rate):
     x = rng.standard_normal(n)
     X = np.fft.rfft(x)
     f = np.fft.rfftfreq(n, 1.0 / rate)
@@ -191,7 +191,7 @@ def synthesize(vehicle: Path, truth: Path, noise: dict, seed: int, out: Path, pr
     with outputs.staged(out, "synth") as work:
         for t, (time_s, ch) in zip(tables, logs):
             n = time_s.size
-            road = _band_noise(rng, n, noise["road_band_Hz"], rate_hz) * np.abs(ch["vehicle_speed_mps"]) / v_max
+            road = band_noise(rng, n, noise["road_band_Hz"], rate_hz) * np.abs(ch["vehicle_speed_mps"]) / v_max
             torque = (ch["front_axle_torque_Nm"] + rng.normal(0.0, 1.0) * noise["offset_Nm"]
                       + noise["road_Nm"] * road + noise["white_Nm"] * rng.standard_normal(n))
             files.write_timeseries_csv(work / f"{t['id']}.csv", time_s,

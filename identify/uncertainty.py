@@ -104,7 +104,8 @@ def analyse(problem, x: np.ndarray, r: np.ndarray, J: np.ndarray) -> dict:
     u = x[:P]
     theta = np.asarray(prm.to_theta(free, u))
     d = prm.dtheta_du(free, u)
-    se = np.where(d > 0, d * se_u[:P], math.nan)
+    at = bound_side(free, theta, d)
+    se = np.where((d > 0) & (at == ""), d * se_u[:P], math.nan)  # at a bound: no standard error (6.6)
     lo_u, hi_u = u - Z95 * se_u[:P], u + Z95 * se_u[:P]
     ci = np.stack([np.asarray(prm.to_theta(free, lo_u)), np.asarray(prm.to_theta(free, hi_u))], axis=1)
     cov_theta = cov_u[:P, :P] * np.outer(d, d)
@@ -119,8 +120,20 @@ def analyse(problem, x: np.ndarray, r: np.ndarray, J: np.ndarray) -> dict:
         "theta": theta, "stderr": se if finite else np.full(P, math.nan),
         "ci95": np.where(np.isfinite(se)[:, None], ci, math.nan) if finite else np.full((P, 2), math.nan),
         "correlation": corr, "cov_theta": cov_theta, "nuisance": x[P:], "nuisance_stderr": se_u[P:],
-        "identifiability": ident,
+        "identifiability": ident, "at_bound": at,
     }
+    return out
+
+
+def bound_side(free, theta, d) -> np.ndarray:
+    """Per parameter "lower" or "upper" where it sits at that bound (within 1e-6 of the bound width, or
+    where the transform has flattened: dtheta/du <= 0), else "". The curvature there says nothing of
+    the uncertainty (the optimum lies outside the box), so such a parameter gets no standard error."""
+    out = np.full(len(free), "", dtype=object)
+    for i, f in enumerate(free):
+        if _at_bound(f, theta[i]) or not d[i] > 0:
+            mid = 0.5 * (f.lo + f.hi) if math.isfinite(f.hi - f.lo) else (f.lo if math.isfinite(f.lo) else -math.inf)
+            out[i] = "lower" if theta[i] < mid or not math.isfinite(f.hi) else "upper"
     return out
 
 

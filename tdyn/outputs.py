@@ -38,6 +38,7 @@ OUTPUT_FILES = {
     "study": ("*.csv", "*.md", "results.json", "*.png"),
     "fit": ("fit.json", "fitted_vehicle.toml", "traces.npz", "checkpoint*.json", "*.png"),
     "synth": ("dataset.toml", "*.csv", "truth.toml", "noise.toml"),
+    "degrade": ("dataset.toml", "*.csv", "truth.toml"),
     "design": ("design.json", "design.csv", "dataset.toml", "*.png"),
 }
 TEMPORARY = ".*.tmp"  # an interrupted atomic write (tdyn.files)

@@ -147,8 +147,13 @@ def test_grid(step):
         assert inside.sum() == n[i]
         assert np.all(M[i, :n[i]] == 1.0) and np.all(M[i, n[i]:] == 0.0)
         assert np.all(V[i, n[i]:] == 0.0)
-        # the grid points are sample times (every step-th row): interpolation returns the samples
-        np.testing.assert_allclose(V[i, :n[i]], r.channels["front_axle_torque_Nm"][::step][:n[i]], rtol=1e-12)
+        y = r.channels["front_axle_torque_Nm"]
+        if step == 1:  # the grid points are the sample times: resampling returns the samples
+            np.testing.assert_allclose(V[i, :n[i]], y[:n[i]], rtol=1e-12)
+        else:  # a log twice the grid's rate: the mean of its interpolant over each cell (anti-aliasing, 6.10)
+            lo, mid, hi = np.concatenate([y[:1], y[1::2]]), y[::2], np.concatenate([y[1::2], y[-1:]])
+            cell = (lo[:mid.size] + 2 * mid + hi[:mid.size]) / 4
+            np.testing.assert_allclose(V[i, :n[i]], cell[:n[i]], rtol=1e-12)
     # the shorter run (fws, 0.44 s) is padded with zeros, with mask 0
     assert n[1] < N and M[1, -1] == 0.0 and V[1, -1] == 0.0
 

@@ -81,7 +81,7 @@ def test_road_term_is_the_expected_score_covariance_of_synths_noise_under_the_fi
     S = information.score(model, *information.moments(model, jnp.asarray(J[None]), jnp.zeros((1, N)), jnp.ones((1, N)),
                                                       jnp.asarray(speed[None])))
     rng = np.random.default_rng(3)
-    draws = [rho * speed / 1.3 * synth._band_noise(rng, N, band, 1.0 / dt) / sigma for _ in range(3000)]
+    draws = [rho * speed / 1.3 * synth.band_noise(rng, N, band, 1.0 / dt) / sigma for _ in range(3000)]
     if bandwidth is None:
         g = np.array([J.T @ r for r in draws])
         expected = g.T @ g / len(draws)

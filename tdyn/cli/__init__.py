@@ -28,8 +28,9 @@ FLAGS = {"overrides": "--set", "priors": "--prior", "terrain": "--road-amplitude
 
 
 def flag(argument: str) -> str:
-    """The command-line flag that sets a library argument (FLAGS, else --argument-with-dashes)."""
-    return FLAGS.get(argument, "--" + argument.replace("_", "-"))
+    """The command-line flag that sets a library argument (FLAGS, else --argument-with-dashes in lower
+    case: rate_Hz is --rate-hz)."""
+    return FLAGS.get(argument, "--" + argument.replace("_", "-").lower())
 
 
 def _cpu_devices() -> None:
@@ -49,7 +50,7 @@ def _cpu_devices() -> None:
 
 # The commands that write a new --out folder (tdyn.outputs.OUTPUT_FILES); `report` redraws a fit's
 # folder once its fit.json has been read.
-WRITES = ("simulate", "sweep", "study", "fit", "synth", "design")
+WRITES = ("simulate", "sweep", "study", "fit", "synth", "degrade", "design")
 INTERNAL_ERROR = 3  # exit status of a failure that is tdyn's, not the input's
 PROCESS_LOST = 4  # exit status when another process of a distributed job stopped
 

@@ -14,7 +14,8 @@ def _fit_config(args):
 
     options = optimize.Options(optimizer=args.optimizer, max_iterations=args.max_iterations)
     return job.FitConfig(free=tuple(args.free) if args.free else None, priors=tuple(args.prior),
-                         multistart=args.multistart, offsets=not args.no_offsets, gain=args.gain,
+                         multistart=args.multistart, offsets=args.offsets, drift=args.drift, gain=args.gain,
+                         delay=args.delay, profile=args.profile,
                          huber=args.huber, dt_s=args.dt_s, vehicle=Path(args.vehicle) if args.vehicle else None,
                          overrides=tuple(overrides(args.set)), options=options, backend=model(args))
 
@@ -56,13 +57,15 @@ def cmd_fit(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from tdyn.identify import dataset
+    from tdyn.identify import dataset, logcheck
     from tdyn.params import load_vehicle
 
     ds = dataset.load(args.dataset)
     params = load_vehicle(ds.vehicle)
     dataset.check_vehicle(ds, params)
-    print(dataset.describe(ds, params))
+    print(logcheck.describe(ds, params))
+    for line in logcheck.lines(ds, params, delays=not args.no_delay):
+        print(line)
     print("ok")
     return 0
 
@@ -92,6 +95,19 @@ def cmd_synth(args) -> int:
                            command=_synth_command(args) if args.record_command else "",
                            noise_file=Path(args.noise) if args.noise not in (None, "none") else None)
     print(f"wrote {out}/ ({len(programme)} runs, SYNTHETIC); check it with: tdyn check {out}")
+    return 0
+
+
+def cmd_degrade(args) -> int:
+    import dataclasses
+
+    from tdyn.identify import degrade
+
+    logger = degrade.Logger(**{f.name: (tuple(getattr(args, f.name)) if f.name == "road_band_Hz" else
+                                         getattr(args, f.name)) for f in dataclasses.fields(degrade.Logger)})
+    out = degrade.degrade(Path(args.clean), Path(args.out), logger, args.seed)
+    print(f"wrote {out}/ ({logger.rate_Hz:g} Hz logs, delay {logger.delay_s:g} s, gain {logger.gain:g}; SYNTHETIC); "
+          f"check it with: tdyn check {out}")
     return 0
 
 

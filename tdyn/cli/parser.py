@@ -90,13 +90,38 @@ examples:
 free parameters are dotted vehicle fields, NAME or NAME=LO:HI (default bounds: docs/model.md section 9).
 The default free set is ground.K_m ground.phi_deg ground.f_r tire.k_z_N_per_m tire.eta_r
 body.cog_x_m body.cog_y_m (on Bekker soil: ground.n ground.k_phi_N_per_m_n2 ground.c_Pa
-ground.phi_deg ground.K_m). Time-series runs get a sensor offset each (--no-offsets drops them).
+ground.phi_deg ground.K_m). A parameter that ends at a bound is reported "at bound", without a
+standard error (docs/model.md section 6.11).
 
-outputs in DIR: fit.json (estimates, standard errors, 95% intervals, correlations, identifiability,
-cost history, stop reason), fitted_vehicle.toml, traces.npz, measured_vs_model.png, residuals.png,
-cost.png, correlation.png, and checkpoint.json (written every iteration, for --resume).
+sensor model (docs/model.md section 6.10): the front-axle torque log of run r is fitted as
+gain * torque(t - delay) + offset_r + drift_r * t. Measured data (synthetic = false) get every term
+(one delay for all runs), synthetic data their offsets; dataset.toml's [sensor] table or the flags
+below change that. Logs of any rate, jittered or with gaps, are resampled onto a 10 ms grid
+(dataset.toml's dt_s or --dt-s to change it).
+
+adequacy (docs/model.md section 6.11): after the fit, per run the residual RMS against sigma_Nm, its
+mean, a Ljung-Box whiteness test and the share of the residual a delay, gain or drift would explain;
+"WARNING: the model does not explain the data" where a run's residual exceeds 2 sigma_Nm or has such
+structure.
+
+outputs in DIR: fit.json (estimates, standard errors, 95% intervals, sensor terms, adequacy,
+correlations, identifiability, cost history, stop reason), fitted_vehicle.toml, traces.npz,
+measured_vs_model.png, residuals.png, residual_spectrum.png, cost.png, correlation.png, and
+checkpoint.json (written every iteration, for --resume).
 """
 
+
+EPILOG_DEGRADE = """\
+example:
+  tdyn synth data/ewh35/vehicle.toml --truth data/ewh35/campaign/truth.toml --noise none --rate-hz 200 --out out/clean
+  tdyn degrade out/clean --rate-hz 50 --delay-s 0.1 --gain 0.97 --seed 3 --out out/logger50
+  tdyn check out/logger50 && tdyn fit out/logger50 --out out/fit50
+
+The log of run r at the logger's time stamps t_i (jittered, rows dropped, an optional gap):
+  gain * torque(t_i - delay) + offset_r + drift_r * t_i + road noise + white noise, clipped, quantised
+(docs/model.md section 6.10). The folder's [sensor] table asks the fit for the whole sensor model;
+[noise] records the settings and the drawn offsets and drifts, which tdyn report compares.
+"""
 
 EPILOG_DESIGN = """\
 examples:
@@ -138,6 +163,33 @@ def distributed_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--process-id", type=natural("--process-id"), metavar="I", help="with --distributed: this process, 0..N-1")
     p.add_argument("--heartbeat-s", type=count("--heartbeat-s"), default=distributed.HEARTBEAT_S, metavar="S",
                    help=f"with --distributed: a process silent this long is taken for dead (default {distributed.HEARTBEAT_S})")
+
+
+def degrade_arguments(sub) -> None:
+    """`tdyn degrade`: its flags, one per field of identify.degrade.Logger."""
+    from tdyn.identify.degrade import RANGES, Logger
+
+    d = Logger()
+    dg = sub.add_parser("degrade", help="degrade a clean synthetic campaign the way a field logger does",
+                        description="Resample a clean campaign (tdyn synth, best at --noise none and a rate at least "
+                                    "the log's) as a logger delivers it: its rate, clock jitter, dropped rows, a gap, "
+                                    "delay, gain, zero offset and drift, road and white noise, clipping, quantisation.",
+                        epilog=EPILOG_DEGRADE, formatter_class=argparse.RawDescriptionHelpFormatter)
+    dg.add_argument("clean", help="the clean dataset folder")
+    for name, unit, text in (("rate_Hz", "Hz", "log rate"), ("jitter_s", "s", "clock jitter (sd)"),
+                             ("drop", "-", "fraction of rows lost"), ("gap_s", "s", "one gap per run (0: none)"),
+                             ("delay_s", "s", "the log's lag behind the shaft"), ("gain", "-", "gauge gain"),
+                             ("offset_Nm", "N m", "sd of the zero offset per run"),
+                             ("drift_Nm_per_s", "N m/s", "sd of the zero drift per run"),
+                             ("white_Nm", "N m", "white noise (sd)"), ("road_Nm", "N m", "road disturbance at top speed"),
+                             ("quant_Nm", "N m", "quantisation step (0: none)"), ("clip_Nm", "N m", "range (0: none)")):
+        dg.add_argument("--" + name.replace("_", "-").lower(), dest=name, type=finite("--" + name.replace("_", "-").lower(), *RANGES[name]),
+                        default=getattr(d, name), help=f"{text} [{unit}] (default {getattr(d, name):g})")
+    dg.add_argument("--road-band-hz", dest="road_band_Hz", nargs=2, type=finite("--road-band-hz", 0.0, 1e5),
+                    default=list(d.road_band_Hz), metavar=("LO", "HI"), help="band of the road noise [Hz] (default 0.5 3)")
+    dg.add_argument("--seed", type=natural("--seed"), default=0, help="random seed, an integer >= 0 (default 0)")
+    dg.add_argument("--out", required=True, metavar="DIR", help="dataset folder to write (replaced atomically)")
+    dg.set_defaults(func=identification.cmd_degrade)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -279,11 +331,25 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--optimizer", choices=OPTIMIZERS, default="lm", help="default lm (Levenberg-Marquardt)")
     f.add_argument("--max-iterations", type=count("--max-iterations"), default=100, metavar="N",
                    help="iteration budget (default 100)")
-    f.add_argument("--no-offsets", action="store_true", help="no per-run sensor offsets on the front-axle torque")
-    f.add_argument("--gain", action="store_true", help="fit a common gain of the front-axle torque sensor")
+    sensor = f.add_argument_group(
+        "sensor model of the front-axle torque log (docs/model.md section 6.10)",
+        "log = gain * torque(t - delay) + offset + drift * t. Default: the dataset's [sensor] table, else all terms "
+        "(delay shared) for measured data (synthetic = false), offsets only for synthetic data")
+    sensor.add_argument("--offsets", action=argparse.BooleanOptionalAction, default=None,
+                        help="a zero offset per run [N m]")
+    sensor.add_argument("--drift", action=argparse.BooleanOptionalAction, default=None,
+                        help="a linear zero drift per run [N m/s]")
+    sensor.add_argument("--gain", action=argparse.BooleanOptionalAction, default=None,
+                        help="one gain of the torque sensor [-]")
+    sensor.add_argument("--delay", choices=("off", "shared", "run"), default=None,
+                        help="the logger's time delay [s]: one for all runs (shared), one per run, or off")
+    f.add_argument("--profile", action="store_true",
+                   help="profile-likelihood 95%% intervals of the physical parameters beside the Wald ones (8 points "
+                        "each, re-optimised: about 4 fit iterations per parameter; docs/model.md section 6.11)")
     f.add_argument("--huber", type=positive("--huber"), metavar="DELTA",
                    help="robust Huber loss with threshold DELTA (in units of sigma_Nm)")
-    f.add_argument("--dt-s", type=positive("--dt-s"), help="simulation grid (default: the dataset's dt_s, else the vehicle's)")
+    f.add_argument("--dt-s", type=positive("--dt-s"), help="simulation grid [s] (default: the dataset's dt_s, else 0.01 "
+                   "for time series, whatever the log rate; docs/model.md section 6.10)")
     f.add_argument("--vehicle", help="vehicle TOML to start from (default: the one dataset.toml names)")
     f.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a vehicle field")
     f.add_argument("--backend", choices=backend.NAMES, default="planar",
@@ -295,8 +361,12 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=identification.cmd_fit)
 
     c = sub.add_parser("check", help="validate a dataset folder without fitting",
-                       description="Read and validate a dataset (dataset.toml, every CSV, the vehicle) and list its runs.")
+                       description="Read and validate a dataset (dataset.toml, every CSV, the vehicle) and list its runs; "
+                                   "per log its rate, clock jitter, dropped rows, gaps, clipped samples and a first "
+                                   "estimate of the sensor delay (against the model at the vehicle file's values; "
+                                   "docs/model.md section 6.10).")
     c.add_argument("dataset", help="dataset folder")
+    c.add_argument("--no-delay", action="store_true", help="skip the delay estimate (it rolls the model out once)")
     c.set_defaults(func=identification.cmd_check)
 
     sy = sub.add_parser("synth", help="simulate a synthetic test campaign with a known truth",
@@ -319,6 +389,8 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--record-command", action="store_true", help="write this command line into the provenance")
     sy.add_argument("--out", required=True, metavar="DIR", help="dataset folder to write (replaced atomically)")
     sy.set_defaults(func=identification.cmd_synth)
+
+    degrade_arguments(sub)
 
     de = sub.add_parser("design", help="propose the test runs to drive next (experiment design)",
                         description="Rank candidate runs by the Fisher information of their predicted logs (the fit's "
