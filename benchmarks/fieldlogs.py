@@ -1,6 +1,7 @@
 """Fits of field-logger campaigns (docs/model.md sections 6.10, 6.11; issue 15's acceptance).
 
-    python benchmarks/fieldlogs.py campaigns [--out DIR]        three truths x three loggers, default fit,
+    python benchmarks/fieldlogs.py campaigns [--campaigns shipped stiff soft] [--no-off] [--out DIR]
+                                                                 three truths x three loggers, default fit,
                                                                  then the same with the sensor model off
     python benchmarks/fieldlogs.py seeds [--seeds 20] [--out DIR]   one clean campaign, one logger,
                                                                  --seeds degradations: interval coverage
@@ -107,16 +108,18 @@ def show(label: str, s: dict) -> None:
     sys.stdout.flush()
 
 
-def campaigns(out: Path) -> dict:
+def campaigns(out: Path, keys, off: bool) -> dict:
     res = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for key in TRUTHS:
+        for key in keys:
             base = clean(Path(tmp) / key, TRUTHS[key])
             deg = degrade.degrade(base, Path(tmp) / key / "logger", LOGGERS[key], seed=11)
             res[key] = summarise(fit(deg, Path(tmp) / key / "fit", FitConfig(), progress=False))
             show(f"{key} ({LOGGERS[key].rate_Hz:g} Hz, delay {LOGGERS[key].delay_s:g} s)", res[key])
-            off = fit(deg, Path(tmp) / key / "off", FitConfig(drift=False, gain=False, delay="off"), progress=False)
-            res[key + " sensor off"] = summarise(off)
+            if not off:
+                continue
+            res[key + " sensor off"] = summarise(fit(deg, Path(tmp) / key / "off",
+                                                     FitConfig(drift=False, gain=False, delay="off"), progress=False))
             show(f"{key}, sensor model off", res[key + " sensor off"])
     return res
 
@@ -130,8 +133,9 @@ def seeds(out: Path, n: int) -> dict:
             deg = degrade.degrade(base, Path(tmp) / f"s{seed}", degrade.Logger(), seed=seed)
             res[seed] = summarise(fit(deg, Path(tmp) / f"f{seed}", FitConfig(), progress=False))
             inside = {k: v["in95"] for k, v in res[seed]["parameters"].items()}
-            print(f"seed {seed}: {sum(inside.values())} of {len(inside)} inside, {time.perf_counter() - t0:.0f} s; "
-                  f"delay {res[seed]['sensor']['delay']['estimate']:.4f}", flush=True)
+            print(f"seed {seed}: {sum(inside.values())} of {len(inside)} inside ({', '.join(k for k, v in inside.items() if not v) or '-'}), "
+                  f"{time.perf_counter() - t0:.0f} s; delay {res[seed]['sensor']['delay']['estimate']:.4f}", flush=True)
+            (out / "fieldlogs-seeds.json").write_text(json.dumps(res, indent=1, default=str))  # kept if cut short
     names = list(res[1]["parameters"])
     for name in names + ["gain", "delay"]:
         hits = [res[s]["parameters"][name]["in95"] if name in names else res[s]["sensor"][name]["truth_in_ci95"]
@@ -145,9 +149,12 @@ def main() -> None:
     ap.add_argument("what", choices=("campaigns", "seeds"))
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--out", type=Path, default=Path("."))
+    ap.add_argument("--campaigns", nargs="+", choices=list(TRUTHS), default=list(TRUTHS), help="which campaigns")
+    ap.add_argument("--no-off", action="store_true", help="skip the fits with the sensor model off")
     args = ap.parse_args()
-    res = campaigns(args.out) if args.what == "campaigns" else seeds(args.out, args.seeds)
     args.out.mkdir(parents=True, exist_ok=True)
+    res = (campaigns(args.out, args.campaigns, not args.no_off) if args.what == "campaigns"
+           else seeds(args.out, args.seeds))
     (args.out / f"fieldlogs-{args.what}.json").write_text(json.dumps(res, indent=1, default=str))
 
 
