@@ -30,6 +30,7 @@ import numpy as np
 
 from tdyn.identify import uncertainty
 from tdyn.params import ParamError
+from tdyn.simulate import solve_dense
 
 CRITERIA = ("d", "a", "target")
 RIDGE = 1e-6
@@ -52,8 +53,19 @@ class Criterion:
 def covariance(A, B):
     """C_u = A^-1 B A^-1 [..., Q, Q] (jnp), the ridge added to A and B as a weak prior."""
     ridge = RIDGE * jnp.eye(A.shape[-1])
-    A_inv = jnp.linalg.inv(A + ridge)
+    A_inv = _inverse(A + ridge)
     return A_inv @ (B + ridge) @ A_inv
+
+
+def _inverse(M):
+    """M^-1 for M [..., Q, Q] by tdyn.simulate.solve_dense, vmapped over the leading axes (LAPACK's
+    batched inverse can deadlock on several CPU devices; see solve_dense)."""
+    def inv(m):
+        return solve_dense(m, jnp.eye(m.shape[-1], dtype=m.dtype))
+
+    for _ in range(M.ndim - 2):
+        inv = jax.vmap(inv)
+    return inv(M)
 
 
 def relative(criterion: Criterion, C_u):

@@ -28,15 +28,32 @@ from tdyn.scenario import Inputs
 from tdyn.vehicle import State, derivative
 
 
-def solve_dense(Amat, b):
-    """Solve the small dense system Amat x = b (b [n] or [n, k]) by LU with partial pivoting (LAPACK
-    getrf/getrs on the CPU, the batched kernels on a GPU).
+def solve_dense(Amat, b, unroll: bool = True):
+    """Solve the small dense system Amat x = b (Amat [n, n], b [n] or [n, k]) by Gauss-Jordan
+    elimination with partial pivoting on the augmented matrix [Amat | b] (docs/model.md section 3.7).
 
-    One call factorises once for every column of b. Gaussian elimination unrolled in the traced
-    program, the earlier implementation, made the step's program a third larger and its compile
-    about 10 % longer (docs/model.md section 3.7 gives the figures); the results agree to rounding.
+    Step k swaps the row of the largest |pivot| among rows k..n-1 into row k, scales it to a unit
+    pivot and eliminates column k from every other row; after n steps the augmented columns hold x.
+    Written in jnp, so under vmap it is one vectorised program over the batch: LAPACK's batched
+    getrf (jnp.linalg.solve) splits large batches over the intra-op thread pool and waits inside a
+    pool thread, which deadlocks when concurrent solves (two devices, or two independent solves in
+    one program) hold every thread of the pool. unroll: the n steps written out (the rollout step,
+    where it runs fastest) or a rolled fori_loop (the steady solver, whose program it keeps small).
+    A singular Amat gives inf or NaN, as LAPACK does.
     """
-    return jnp.linalg.solve(Amat, b)
+    n = Amat.shape[-1]
+    ab = jnp.concatenate([Amat, b.reshape(n, -1)], axis=1)
+    rows = jnp.arange(n)
+
+    def eliminate(k, ab):
+        p = jnp.argmax(jnp.where(rows >= k, jnp.abs(ab[:, k]), -1.0))
+        swap = (rows == k).astype(ab.dtype) - (rows == p).astype(ab.dtype)
+        ab = ab + swap[:, None] * (ab[p] - ab[k])[None, :]
+        pivot_row = ab[k] / ab[k, k]
+        return jnp.where((rows == k)[:, None], pivot_row[None, :], ab - ab[:, k, None] * pivot_row[None, :])
+
+    ab = jax.lax.fori_loop(0, n, eliminate, ab, unroll=unroll)
+    return ab[:, n:].reshape(b.shape)
 
 
 def _rates(params: VehicleParams, pose, z, inputs: Inputs, unravel):
