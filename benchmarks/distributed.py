@@ -87,9 +87,10 @@ def wait(proc: subprocess.Popen) -> int:
 
 
 def warm(scratch: Path, devices: int | None) -> None:
-    """Compile the sweep's program into the compile cache (a one-part sweep), so the measured runs load
-    it: the compile's own peak memory and time stay out of the figures."""
-    wait(launch(command(CHUNK, scratch / "warm"), devices))
+    """Compile the sweep's program into the compile cache (a sweep over the same two axes as the
+    measured runs, of more than one part, so the same fields and part shape: the same program), so
+    the measured runs load it: the compile's own peak memory and time stay out of the figures."""
+    wait(launch(command(3 * K_VALUES, scratch / "warm"), devices))
     shutil.rmtree(scratch / "warm")
 
 
