@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from tdyn import reading
+from tdyn.identify import sensor
 from tdyn.params import ParamError
 
 NUMBER = (int, float)
@@ -25,6 +26,11 @@ MULTISTART = {"starts": int, "same_optimum": int}
 IDENTIFIABILITY = {"directions": list, "poorly_determined": list, "notes": list}
 DIRECTION = {"status": str, "text": str, "relative": NUMBER, "sd": OPTIONAL}
 LUMPED = {"estimate": NUMBER, "stderr": OPTIONAL, "unit": str}
+# The optional sections of the report's sensor, adequacy and profile lines (report.sensor_lines,
+# adequacy_lines, profile_lines): each entry's fields.
+NUISANCE = {"estimate": NUMBER, "stderr": OPTIONAL}
+ADEQUACY_RUN = {"rms_over_sigma": NUMBER}  # and "white", a bool
+PROFILE = {"ci95": list, "open": list, "kappa": NUMBER}
 TRACES = ("t", "measured", "model", "mask", "labels", "targets")
 
 
@@ -64,6 +70,8 @@ def check_fit(fit, path: Path) -> dict:
         for key in ("truth", "error_rel"):
             if key in p:
                 _numbers([p[key]], f"parameters.{name}.{key}", path, optional=False)
+        if not isinstance(p.get("at_bound"), (str, type(None))):
+            raise ParamError(f"{path}: field 'parameters.{name}.at_bound' must be a string or null")
     _fields(fit["multistart"], MULTISTART, "multistart", path)
     ident = _fields(fit["identifiability"], IDENTIFIABILITY, "identifiability", path)
     for i, d in enumerate(ident["directions"]):
@@ -76,6 +84,7 @@ def check_fit(fit, path: Path) -> dict:
         _fields(v, LUMPED, f"lumped.{name}", path)
         if "truth" in v or "error_rel" in v:
             _numbers([v.get("truth"), v.get("error_rel")], f"lumped.{name}.truth", path, optional=False)
+    _optional_sections(fit, path)
     _numbers(fit["cost_history"], "cost_history", path, optional=False)
     corr = _fields(fit["correlation"], {"names": list, "matrix": list}, "correlation", path)
     for row in corr["matrix"]:
@@ -83,6 +92,34 @@ def check_fit(fit, path: Path) -> dict:
         if len(row) != len(corr["names"]):
             raise ParamError(f"{path}: field 'correlation.matrix' must be square over correlation.names")
     return fit
+
+
+def _entries(obj, key: str, spec: dict, path: Path, where: str = "") -> dict:
+    """obj[key] (absent: {}) as a dict of entries that each hold spec's fields."""
+    section = _fields(obj, {key: dict}, where, path)[key] if key in obj else {}
+    for name, v in section.items():
+        _fields(v, spec, f"{where}{'.' if where else ''}{key}.{name}", path)
+    return section
+
+
+def _optional_sections(fit, path: Path) -> None:
+    """The sensor terms ("nuisance"), the adequacy diagnostics and the profile intervals, where present."""
+    for name, v in _entries(fit, "nuisance", NUISANCE, path).items():
+        if name.split("[")[0] not in sensor.UNITS:
+            raise ParamError(f"{path}: field 'nuisance.{name}' is not a sensor term ({', '.join(sensor.UNITS)})")
+        if "truth" in v:
+            _numbers([v["truth"]], f"nuisance.{name}.truth", path, optional=False)
+    if "adequacy" in fit:
+        adequacy = _fields(fit["adequacy"], {"runs": dict}, "adequacy", path)
+        if not isinstance(adequacy.get("warning", 0), (str, type(None))):
+            raise ParamError(f"{path}: field 'adequacy.warning' must be a string or null")
+        for name, v in _entries(adequacy, "runs", ADEQUACY_RUN, path, "adequacy").items():
+            if not isinstance(v.get("white"), bool):
+                raise ParamError(f"{path}: field 'adequacy.runs.{name}.white' must be true or false")
+    for name, v in _entries(fit, "profile", PROFILE, path).items():
+        _numbers(v["ci95"], f"profile.{name}.ci95", path, optional=False)
+        if len(v["ci95"]) != 2 or len(v["open"]) != 2 or not all(isinstance(o, bool) for o in v["open"]):
+            raise ParamError(f"{path}: fields 'profile.{name}.ci95' and '.open' must be [lo, hi] numbers and flags")
 
 
 def read_fit(path: Path) -> dict:

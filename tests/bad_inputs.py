@@ -79,7 +79,10 @@ FIT_OK = {"parameters": {"ground.K_m": {"estimate": 0.018, "stderr": 1e-4, "ci95
           "iterations": 3, "stop_reason": "step", "multistart": {"starts": 1, "same_optimum": 1}, "n_data": 10, "dof": 9,
           "residual_scale": 1.0, "sigma_Nm": 10.0, "covariance_method": "iid",
           "identifiability": {"directions": [], "poorly_determined": [], "notes": []}, "cost_history": [2.0, 1.0],
-          "optimizer": "lm", "correlation": {"names": ["ground.K_m"], "matrix": [[1.0]]}}
+          "optimizer": "lm", "correlation": {"names": ["ground.K_m"], "matrix": [[1.0]]},
+          "nuisance": {"offset[a]": {"estimate": -3.0, "stderr": 0.5, "truth": -2.8}, "delay": {"estimate": 0.06, "stderr": None}},
+          "adequacy": {"runs": {"a": {"rms_over_sigma": 1.1, "white": True}}, "warning": None},
+          "profile": {"ground.K_m": {"ci95": [0.0177, 0.0183], "open": [False, True], "kappa": 1.02}}}
 
 
 def fit_json(**changes) -> str:
@@ -399,6 +402,16 @@ REPORT = [
     _c("report correlation", report(), ["correlation.matrix"], {"r/fit.json": fit_json(correlation={"names": ["a"], "matrix": [[1, 2]]})}),
     _c("report directions", report(), ["identifiability.directions[0]"],
        {"r/fit.json": fit_json(identifiability={"directions": [{"status": "x"}], "poorly_determined": [], "notes": []})}),
+    _c("report nuisance name", report(), ["nuisance.wobble", "not a sensor term", "offset, drift, gain, delay"],
+       {"r/fit.json": fit_json(nuisance={"wobble": {"estimate": 1.0, "stderr": None}})}),
+    _c("report adequacy flag", report(), ["adequacy.runs.a.white", "true or false"],
+       {"r/fit.json": fit_json(adequacy={"runs": {"a": {"rms_over_sigma": 1.0, "white": "yes"}}, "warning": None})}),
+    _c("report adequacy warning", report(), ["adequacy.warning"],
+       {"r/fit.json": fit_json(adequacy={"runs": {}})}),
+    _c("report profile ends", report(), ["profile.ground.K_m.ci95"],
+       {"r/fit.json": fit_json(profile={"ground.K_m": {"ci95": [0.01, None], "open": [False, False], "kappa": 1.0}})}),
+    _c("report at_bound", report(), ["parameters.ground.K_m.at_bound"],
+       {"r/fit.json": fit_json(parameters={"ground.K_m": {"estimate": 1, "stderr": None, "ci95": [1, 2], "at_bound": 3}})}),
     _c("report binary", report(), ["fit.json", "binary"], {"r/fit.json": b"\x00\x01"}),
     _c("report fit.json folder", report(), ["fit.json", "is a folder"], {"r/fit.json": DIR}),
     _c("report 5000 digits", report(), ["fit.json", "not valid JSON", "4300 digits"], {"r/fit.json": fit_json(cost=0)[:-1] + f', "x": {HUGE}}}'}),
