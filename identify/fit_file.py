@@ -109,11 +109,12 @@ def _optional_sections(fit, path: Path) -> None:
             raise ParamError(f"{path}: field 'nuisance.{name}' is not a sensor term ({', '.join(sensor.UNITS)})")
         if "truth" in v:
             _numbers([v["truth"]], f"nuisance.{name}.truth", path, optional=False)
-    if "adequacy" in fit:
-        adequacy = _fields(fit["adequacy"], {"runs": dict}, "adequacy", path)
+    adequacy = _fields(fit, {"adequacy": dict}, "", path)["adequacy"] if "adequacy" in fit else {}
+    runs = _entries(adequacy, "runs", ADEQUACY_RUN, path, "adequacy")
+    if runs:  # an empty adequacy ({}: too few data to judge) has neither runs nor a warning
         if not isinstance(adequacy.get("warning", 0), (str, type(None))):
             raise ParamError(f"{path}: field 'adequacy.warning' must be a string or null")
-        for name, v in _entries(adequacy, "runs", ADEQUACY_RUN, path, "adequacy").items():
+        for name, v in runs.items():
             if not isinstance(v.get("white"), bool):
                 raise ParamError(f"{path}: field 'adequacy.runs.{name}.white' must be true or false")
     for name, v in _entries(fit, "profile", PROFILE, path).items():

@@ -407,7 +407,7 @@ REPORT = [
     _c("report adequacy flag", report(), ["adequacy.runs.a.white", "true or false"],
        {"r/fit.json": fit_json(adequacy={"runs": {"a": {"rms_over_sigma": 1.0, "white": "yes"}}, "warning": None})}),
     _c("report adequacy warning", report(), ["adequacy.warning"],
-       {"r/fit.json": fit_json(adequacy={"runs": {}})}),
+       {"r/fit.json": fit_json(adequacy={"runs": {"a": {"rms_over_sigma": 1.0, "white": True}}})}),
     _c("report profile ends", report(), ["profile.ground.K_m.ci95"],
        {"r/fit.json": fit_json(profile={"ground.K_m": {"ci95": [0.01, None], "open": [False, False], "kappa": 1.0}})}),
     _c("report at_bound", report(), ["parameters.ground.K_m.at_bound"],

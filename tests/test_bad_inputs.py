@@ -142,9 +142,11 @@ def test_a_byte_order_mark_is_accepted(tmp_path, monkeypatch):
     assert float(load_vehicle(work / "v.toml").body.mass_kg) == 15900.0
 
 
-def test_a_valid_fit_json_without_traces_is_reported(tmp_path, monkeypatch):
+@pytest.mark.parametrize("changes", [{}, {"adequacy": {}}], ids=["full", "no adequacy runs"])
+def test_a_valid_fit_json_without_traces_is_reported(tmp_path, monkeypatch, changes):
+    """Also with the empty adequacy of a fit with too few data to judge it (no runs, no warning)."""
     (tmp_path / "r").mkdir()
-    (tmp_path / "r" / "fit.json").write_text(corpus.fit_json())
+    (tmp_path / "r" / "fit.json").write_text(corpus.fit_json(**changes))
     monkeypatch.chdir(tmp_path)
     rc, stdout, stderr = run_cli(["report", "r"])
     assert rc == 0 and "ground.K_m" in stdout, stderr

@@ -118,6 +118,8 @@ def _lost(err: Exception) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Run one command; every refusal is one line on stderr with exit status 2 (docs/model.md section 8)."""
     args = build_parser().parse_args(argv)
+    if isinstance(getattr(args, "out", None), str):
+        args.out = os.path.normpath(args.out)  # "results/" is reported as results/, not results//
     if args.command in ("fit", "sweep", "design"):
         _cpu_devices()
     import jax
