@@ -58,14 +58,10 @@ def covariance(A, B):
 
 
 def _inverse(M):
-    """M^-1 for M [..., Q, Q] by tdyn.simulate.solve_dense, vmapped over the leading axes (LAPACK's
-    batched inverse can deadlock on several CPU devices; see solve_dense)."""
-    def inv(m):
-        return solve_dense(m, jnp.eye(m.shape[-1], dtype=m.dtype))
-
-    for _ in range(M.ndim - 2):
-        inv = jax.vmap(inv)
-    return inv(M)
+    """M^-1 for M [..., Q, Q] by tdyn.simulate.solve_dense over the leading axes (LAPACK's batched
+    inverse can deadlock on several CPU devices; see solve_dense)."""
+    eye = jnp.eye(M.shape[-1], dtype=M.dtype)
+    return jnp.vectorize(lambda m: solve_dense(m, eye), signature="(q,q)->(q,q)")(M)
 
 
 def relative(criterion: Criterion, C_u):

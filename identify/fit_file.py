@@ -79,9 +79,7 @@ def check_fit(fit, path: Path) -> dict:
     for key in ("poorly_determined", "notes"):
         if not all(isinstance(s, str) for s in ident[key]):
             raise ParamError(f"{path}: field 'identifiability.{key}' must be a list of strings")
-    lumped = _fields(fit, {"lumped": dict}, "", path)["lumped"] if "lumped" in fit else {}
-    for name, v in lumped.items():
-        _fields(v, LUMPED, f"lumped.{name}", path)
+    for name, v in _entries(fit, "lumped", LUMPED, path).items():
         if "truth" in v or "error_rel" in v:
             _numbers([v.get("truth"), v.get("error_rel")], f"lumped.{name}.truth", path, optional=False)
     _optional_sections(fit, path)
@@ -94,9 +92,14 @@ def check_fit(fit, path: Path) -> dict:
     return fit
 
 
+def _section(obj, key: str, where: str, path: Path) -> dict:
+    """obj[key] as a dict ({} when absent); ParamError when it is something else."""
+    return _fields(obj, {key: dict}, where, path)[key] if key in obj else {}
+
+
 def _entries(obj, key: str, spec: dict, path: Path, where: str = "") -> dict:
     """obj[key] (absent: {}) as a dict of entries that each hold spec's fields."""
-    section = _fields(obj, {key: dict}, where, path)[key] if key in obj else {}
+    section = _section(obj, key, where, path)
     for name, v in section.items():
         _fields(v, spec, f"{where}{'.' if where else ''}{key}.{name}", path)
     return section
@@ -109,7 +112,7 @@ def _optional_sections(fit, path: Path) -> None:
             raise ParamError(f"{path}: field 'nuisance.{name}' is not a sensor term ({', '.join(sensor.UNITS)})")
         if "truth" in v:
             _numbers([v["truth"]], f"nuisance.{name}.truth", path, optional=False)
-    adequacy = _fields(fit, {"adequacy": dict}, "", path)["adequacy"] if "adequacy" in fit else {}
+    adequacy = _section(fit, "adequacy", "", path)
     runs = _entries(adequacy, "runs", ADEQUACY_RUN, path, "adequacy")
     if runs:  # an empty adequacy ({}: too few data to judge) has neither runs nor a warning
         if not isinstance(adequacy.get("warning", 0), (str, type(None))):

@@ -40,7 +40,7 @@ PTC_DT0_S = 1e-3  # first pseudo-time step [s], short against the wheel-spin tim
 STEP_LENGTHS = 2.0 ** -np.arange(12)  # damping factors tried at each iteration, all in parallel (numpy: no
 # array at import, so an entry point can still set the device count)
 
-# The dense solves of the Newton iteration and of its tangents, rolled (simulate.solve_dense): three
+# The dense solves of the Newton iteration and of its tangents, rolled (simulate.solve_dense): two
 # solves sit in the iteration's body, and written out they made its compile about a third longer.
 _solve = functools.partial(solve_dense, unroll=False)
 
