@@ -28,7 +28,7 @@ from tdyn.scenario import Inputs
 from tdyn.vehicle import State, derivative
 
 
-def solve_dense(Amat, b, unroll: bool = True):
+def solve_dense(Amat, b):
     """Solve the small dense system Amat x = b (Amat [n, n], b [n] or [n, k]) by Gauss-Jordan
     elimination with partial pivoting on the augmented matrix [Amat | b] (docs/model.md section 3.7).
 
@@ -37,9 +37,9 @@ def solve_dense(Amat, b, unroll: bool = True):
     Written in jnp, so under vmap it is one vectorised program over the batch: LAPACK's batched
     getrf (jnp.linalg.solve) splits large batches over the intra-op thread pool and waits inside a
     pool thread, which deadlocks when concurrent solves (two devices, or two independent solves in
-    one program) hold every thread of the pool. unroll: the n steps written out (the rollout step,
-    where it runs fastest) or a rolled fori_loop (the steady solver, whose program it keeps small).
-    A singular Amat gives inf or NaN, as LAPACK does.
+    one program) hold every thread of the pool. The n steps are a rolled fori_loop: written out, they
+    compiled slower and ran slower in batched rollouts and in the fit's Jacobian (docs/model.md
+    section 3.7). A singular Amat gives inf or NaN, as LAPACK does.
     """
     n = Amat.shape[-1]
     ab = jnp.concatenate([Amat, b.reshape(n, -1)], axis=1)
@@ -52,7 +52,7 @@ def solve_dense(Amat, b, unroll: bool = True):
         pivot_row = ab[k] / ab[k, k]
         return jnp.where((rows == k)[:, None], pivot_row[None, :], ab - ab[:, k, None] * pivot_row[None, :])
 
-    ab = jax.lax.fori_loop(0, n, eliminate, ab, unroll=unroll)
+    ab = jax.lax.fori_loop(0, n, eliminate, ab)
     return ab[:, n:].reshape(b.shape)
 
 

@@ -19,7 +19,6 @@ without bound), and is refused. Each drive source supplies its own initial guess
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -40,9 +39,6 @@ PTC_DT0_S = 1e-3  # first pseudo-time step [s], short against the wheel-spin tim
 STEP_LENGTHS = 2.0 ** -np.arange(12)  # damping factors tried at each iteration, all in parallel (numpy: no
 # array at import, so an entry point can still set the device count)
 
-# The dense solves of the Newton iteration and of its tangents, rolled (simulate.solve_dense): two
-# solves sit in the iteration's body, and written out they made its compile about a third longer.
-_solve = functools.partial(solve_dense, unroll=False)
 
 
 def _flat_rates(params, pose, unravel, inputs):
@@ -66,7 +62,7 @@ def _jacobian_and_rates(f, z):
 def correction_size(f, z):
     """Relative size of the Newton correction at z, max_i |dz_i| / max(|z_i|, 1), dz = -(df/dz)^-1 f."""
     J, r = _jacobian_and_rates(f, z)
-    return _relative(z, _solve(J, -r))
+    return _relative(z, solve_dense(J, -r))
 
 
 def _rate_norm(z, r):
@@ -98,10 +94,10 @@ def solve(f, z0, newton_iterations=NEWTON_ITERATIONS, ptc_iterations=PTC_ITERATI
     def body(carry):
         k, z, ptc, dt, norm, best, best_size = carry
         J, r = _jacobian_and_rates(f, z)
-        dz = _solve(jnp.where(ptc, eye / dt, 0.0) - J, r)
+        dz = solve_dense(jnp.where(ptc, eye / dt, 0.0) - J, r)
         cand = z[None, :] + STEP_LENGTHS[:, None] * dz[None, :]
         rates = jax.vmap(f)(cand)
-        simplified = _solve(J, -rates.T).T
+        simplified = solve_dense(J, -rates.T).T
         shrink = jnp.sum(simplified * simplified, axis=1) < jnp.sum(dz * dz) * (1.0 - STEP_LENGTHS / 4.0) ** 2
         pick = jnp.where(jnp.any(shrink), jnp.argmax(shrink), STEP_LENGTHS.shape[0] - 1)
         norm_new = _rate_norm(cand[0], rates[0])
@@ -133,8 +129,8 @@ def _tangent_solve(g, y):
     dense solve as the Newton steps (simulate.solve_dense). A custom_linear_solve, so reverse mode
     transposes it as the solve with the transposed matrix."""
     J = jax.jacfwd(g)(jnp.zeros_like(y))
-    return jax.lax.custom_linear_solve(g, y, solve=lambda _, b: _solve(J, b),
-                                       transpose_solve=lambda _, b: _solve(J.T, b))
+    return jax.lax.custom_linear_solve(g, y, solve=lambda _, b: solve_dense(J, b),
+                                       transpose_solve=lambda _, b: solve_dense(J.T, b))
 
 
 def guess(params: VehicleParams, inputs: Inputs) -> State:

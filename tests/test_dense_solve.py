@@ -24,12 +24,11 @@ def _well_posed(n):
     return RNG.normal(size=(n, n)) + n * np.eye(n)
 
 
-@pytest.mark.parametrize("unroll", [True, False])
 @pytest.mark.parametrize("columns", [None, 1, 12])
-def test_solve_matches_lapack(unroll, columns):
+def test_solve_matches_lapack(columns):
     A = _well_posed(11)
     b = RNG.normal(size=(11,) if columns is None else (11, columns))
-    x = np.asarray(solve_dense(jnp.asarray(A), jnp.asarray(b), unroll=unroll))
+    x = np.asarray(solve_dense(jnp.asarray(A), jnp.asarray(b)))
     assert x.shape == b.shape
     np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-12, atol=1e-12)
 
