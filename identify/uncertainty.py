@@ -5,7 +5,7 @@ Covariance in the unconstrained space u (physical parameters and nuisance parame
     time series:     C_u = (J^T J)^+ S (J^T J)^+ with the Newey-West (Bartlett) long-run score
                      covariance S = sum_runs sum_|l|<=B (1 - |l|/(B+1)) sum_t g_t g_{t+l}^T, g_t = J_t r_t,
                      which stays honest when the residuals are correlated in time (road disturbance);
-                     the bandwidth B is the last lag at which the residuals' autocorrelation reaches 0.05.
+                     the bandwidth B by Andrews' plug-in rule on a white + AR(1) model of the residuals.
 The delta method maps to physical values: se(theta_i) = |dtheta_i/du_i| se(u_i); the 95% interval
 is the image of u_i +- 1.96 se(u_i) (the same to first order, and inside the bounds).
 
@@ -33,29 +33,36 @@ Z95 = 1.959963984540054
 RANK_TOL = 1e-6
 POOR_REL_SD = 0.1
 NAME_COMPONENT = 0.3
-ACF_CUT = 0.05
+MAX_LAG = 500
+RHO_MAX = 0.999
 
 
-def bandwidth(r_runs: list[np.ndarray], max_lag: int = 500) -> int:
-    """Newey-West bandwidth: the last lag (up to max_lag) at which the pooled autocorrelation of the
-    residual series still reaches ACF_CUT in magnitude, or 4 times its sampling noise 1/sqrt(n) if
-    that is larger (so about 0 for white residuals). The last, not the
-    first: band-limited disturbances (road) have an oscillating autocorrelation whose negative lobes
-    cancel much of the positive one in the long-run variance; cutting at the first small value would
-    keep only the positive part and overstate the standard errors."""
-    num = np.zeros(max_lag + 1)
+def bandwidth(r_runs: list[np.ndarray], max_lag: int = MAX_LAG) -> int:
+    """Newey-West bandwidth by Andrews' plug-in rule (Econometrica 59 (1991) 817-858) for the
+    Bartlett kernel, B = 1.1447 (alpha N)^(1/3) with N the pooled samples, alpha = (s1 / s0)^2 from a
+    model of the residuals fitted to their pooled lag-1 and lag-2 autocorrelations a1, a2 (within runs):
+    white noise plus an AR(1) part of share s and coefficient rho (a_l = s rho^l for l >= 1), so
+    rho = a2 / a1 and s = a1^2 / a2 where a2 >= a1^2, else Andrews' pure AR(1) (s = 1, rho = a1):
+
+        s0 = sum_l gamma_l / gamma_0 = 1 - s + s (1 + rho) / (1 - rho),
+        s1 = sum_l |l| gamma_l / gamma_0 = 2 s rho / (1 - rho)^2.
+
+    Continuous in the data (the two branches meet at a2 = a1^2; rho is clipped to +-0.999), so a
+    similar programme gets a similar bandwidth: the white part's share does not move the correlation
+    time the rule sees, only how much of the long-run variance the correlated part holds. White
+    residuals give B of about 2; at most max_lag (docs/model.md section 6.6)."""
     den = sum(float(np.sum(r * r)) for r in r_runs)
+    n = sum(r.size for r in r_runs)
     if den == 0.0:
         return 0
-    for r in r_runs:
-        n = r.size
-        for lag in range(min(max_lag, n - 1) + 1):
-            num[lag] += float(np.dot(r[: n - lag], r[lag:]))
-    acf = num / den
-    # The sampling noise of an autocorrelation estimate is about 1/sqrt(n): count only what exceeds 4x it.
-    cut = max(ACF_CUT, 4.0 / math.sqrt(sum(r.size for r in r_runs)))
-    above = np.nonzero(np.abs(acf[1:]) >= cut)[0]
-    return int(above[-1]) + 1 if above.size else 0
+    a1, a2 = (sum(float(np.dot(r[:-lag], r[lag:])) for r in r_runs if r.size > lag) / den for lag in (1, 2))
+    if a2 >= a1 * a1 and a1 > 0.0:
+        rho, share = min(a2 / a1, RHO_MAX), a1 * a1 / a2
+    else:
+        rho, share = float(np.clip(a1, -RHO_MAX, RHO_MAX)), 1.0
+    s0 = 1.0 - share + share * (1.0 + rho) / (1.0 - rho)
+    s1 = 2.0 * share * rho / (1.0 - rho) ** 2
+    return int(min(round(1.1447 * ((s1 / s0) ** 2 * n) ** (1.0 / 3.0)), max_lag))  # s0 > 0 for |rho| < 1
 
 
 def score_covariance(J_runs: list[np.ndarray], r_runs: list[np.ndarray], B: int) -> np.ndarray:

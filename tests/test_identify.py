@@ -141,15 +141,60 @@ def test_lumped_bekker_moduli_are_named(tmp_path):
     assert any("k_c/b + k_phi" in n for n in ident["notes"])
 
 
-def test_hac_bandwidth_and_score_covariance():
+def _ar1(rng, rho, n):
+    e = rng.standard_normal(n)
+    x = np.zeros(n)
+    for k in range(1, n):
+        x[k] = rho * x[k - 1] + e[k]
+    return x / x.std()
+
+
+def _andrews(rho, share, n):
+    """Andrews' Bartlett bandwidth for white noise plus an AR(1) part (uncertainty.bandwidth's formula)."""
+    s0 = 1 - share + share * (1 + rho) / (1 - rho)
+    s1 = 2 * share * rho / (1 - rho) ** 2
+    return 1.1447 * ((s1 / s0) ** 2 * n) ** (1 / 3)
+
+
+@pytest.mark.parametrize("share", [0.3, 0.7, 1.0])
+def test_hac_bandwidth_is_andrews_plug_in_for_white_plus_ar1_whatever_the_white_share(share):
+    """The rule recovers the bandwidth of the process it models (to the sampling noise of a1 and a2),
+    and diluting the correlated part with white noise barely moves it: the old last-lag-above-0.05
+    rule jumped between a few samples and hundreds when the disturbance got quieter."""
     rng = np.random.default_rng(1)
-    white = rng.standard_normal(4000)
-    assert uncertainty.bandwidth([white]) <= 2
-    ar = np.zeros(4000)
-    for k in range(1, ar.size):
-        ar[k] = 0.95 * ar[k - 1] + white[k]
-    B = uncertainty.bandwidth([ar])
-    assert 58 <= B <= 500  # 0.95^B = 0.05 at B = 58; sampling noise of the autocorrelation adds lags
+    runs = [np.sqrt(share) * _ar1(rng, 0.95, 4000) + np.sqrt(1 - share) * rng.standard_normal(4000) for _ in range(4)]
+    B = uncertainty.bandwidth(runs)
+    assert B == pytest.approx(_andrews(0.95, share, 16000), rel=0.15)
+    assert B == pytest.approx(_andrews(0.95, 1.0, 16000), rel=0.2)
+
+
+def test_hac_bandwidth_of_white_residuals_is_about_zero_and_capped_for_persistent_ones():
+    rng = np.random.default_rng(2)
+    assert uncertainty.bandwidth([rng.standard_normal(4000)]) <= 2
+    assert uncertainty.bandwidth([np.zeros(100)]) == 0
+    assert uncertainty.bandwidth([_ar1(rng, 0.9999, 4000)]) == uncertainty.MAX_LAG
+
+
+def test_hac_bandwidth_is_stable_for_synths_road_disturbance_under_a_quieter_road():
+    """synth's band-limited road noise (0.5-3 Hz, 20 Hz log) plus white noise: halving the road's share,
+    as a faster proposed run does to a campaign's runs through synth's speed scale, moves the bandwidth
+    by under a third (the band-limited noise is not quite AR(1)), new noise draws by under 15 %; the
+    old rule (the last lag with |acf| >= 0.05) gave 13 to 310 samples on similar draws."""
+    from tdyn.identify import synth
+
+    def runs(seed, road):
+        rng = np.random.default_rng(seed)
+        return [road * synth.band_noise(rng, 1200, [0.5, 3.0], 20.0) + rng.standard_normal(1200) for _ in range(9)]
+
+    loud = [uncertainty.bandwidth(runs(s, 2.0)) for s in range(3)]
+    quiet = [uncertainty.bandwidth(runs(s, 2.0 / np.sqrt(2.0))) for s in range(3)]
+    assert max(loud) <= 1.15 * min(loud) and max(quiet) <= 1.15 * min(quiet), (loud, quiet)
+    assert max(loud + quiet) <= 1.35 * min(loud + quiet), (loud, quiet)
+    assert min(loud + quiet) >= 10
+
+
+def test_hac_score_covariance_is_the_bartlett_sum():
+    rng = np.random.default_rng(1)
     J = rng.standard_normal((50, 2))
     r = rng.standard_normal(50)
     S = uncertainty.score_covariance([J], [r], 2)
