@@ -23,6 +23,7 @@ weak prior, sd 1000 in u) keeps C_u finite before the runs determine every param
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -50,6 +51,7 @@ class Criterion:
     targets: np.ndarray | None = None
 
 
+@jax.jit
 def covariance(A, B):
     """C_u = A^-1 B A^-1 [..., Q, Q] (jnp), the ridge added to A and B as a weak prior."""
     ridge = RIDGE * jnp.eye(A.shape[-1])
@@ -64,30 +66,67 @@ def _inverse(M):
     return jnp.vectorize(lambda m: solve_dense(m, eye), signature="(q,q)->(q,q)")(M)
 
 
+def logdet_spd(M):
+    """log det M for symmetric positive definite M [..., Q, Q] (jnp): the sum of the log pivots of
+    Gaussian elimination without pivoting (the Cholesky factor's squared diagonal), which is stable
+    for SPD matrices; written in jnp for the reason of _inverse."""
+    Q = M.shape[-1]
+    rows = jnp.arange(Q)
+
+    def one(m):
+        def eliminate(k, carry):
+            m, total = carry
+            pivot = m[k, k]
+            below = (rows > k).astype(m.dtype)
+            m = m - jnp.outer(below * m[:, k], below * m[k, :]) / pivot
+            return m, total + jnp.log(pivot)
+
+        return jax.lax.fori_loop(0, Q, eliminate, (m, jnp.zeros((), m.dtype)))[1]
+
+    return jnp.vectorize(one, signature="(q,q)->()")(M)
+
+
 def relative(criterion: Criterion, C_u):
     """The physical block of C_u [S, Q, Q] in relative units [S, P, P]."""
-    P = criterion.d.shape[-1]
-    d = jnp.asarray(criterion.d)
+    return _relative(jnp.asarray(criterion.d), C_u)
+
+
+def _relative(d, C_u):
+    P = d.shape[-1]
     return C_u[..., :P, :P] * d[..., :, None] * d[..., None, :]
 
 
 def value(criterion: Criterion, A, B):
     """The criterion of a programme with information A and score covariance B [S, Q, Q], averaged
-    over the samples (jnp: jit, vmap and grad clean)."""
-    C = relative(criterion, covariance(A, B))
-    if criterion.kind == "d":
-        per = jnp.linalg.slogdet(C)[1]
-    elif criterion.kind == "a":
+    over the samples (jnp: jit, vmap and grad clean; one compile per kind and shape)."""
+    return _value(criterion.kind, jnp.asarray(criterion.d), _targets(criterion), A, B)
+
+
+def _targets(criterion: Criterion):
+    return None if criterion.targets is None else jnp.asarray(criterion.targets)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _value(kind: str, d, targets, A, B):
+    C = _relative(d, covariance(A, B))
+    if kind == "d":
+        per = logdet_spd(C)
+    elif kind == "a":
         per = jnp.trace(C, axis1=-2, axis2=-1)
     else:
-        c = jnp.asarray(criterion.targets)
-        per = jnp.sum(jnp.einsum("tp,spq,tq->st", c, C, c) / jnp.sum(c * c, axis=1), axis=1)
+        per = jnp.sum(jnp.einsum("tp,spq,tq->st", targets, C, targets) / jnp.sum(targets * targets, axis=1), axis=1)
     return jnp.mean(per)
 
 
 def values(criterion: Criterion, A, B) -> np.ndarray:
     """The criterion of many programmes at once: A, B [M, S, Q, Q] -> [M]."""
-    return np.asarray(jax.vmap(lambda a, b: value(criterion, a, b))(jnp.asarray(A), jnp.asarray(B)))
+    return np.asarray(_values(criterion.kind, jnp.asarray(criterion.d), _targets(criterion), jnp.asarray(A),
+                              jnp.asarray(B)))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _values(kind: str, d, targets, A, B):
+    return jax.vmap(lambda a, b: _value(kind, d, targets, a, b))(A, B)
 
 
 def greedy(criterion: Criterion, A0, B0, A, B, k: int) -> list[dict]:

@@ -5,8 +5,9 @@ A run r (a candidate, or a run already in the dataset) is simulated from rest by
 residual rows J_r [N, P] = d(y_model / sigma) / du, u the optimiser's unconstrained parameters
 (identify/parameters.py), on the design grid of step dt (coarser than the log: the information is
 a sum over samples, so it is scaled by h = dt / dt_log, the number of log samples per grid step).
-A run's idle phase is not simulated: the machine stands with the drive off, so its rows are zero;
-its samples still count in the offset's mean (`_standing`). With
+A run's idle phase on level ground is not simulated: the machine stands with the drive off, so its
+rows are zero; its samples still count in the offset's mean (`_standing`; on a grade the drive holds
+the machine against the slope and those rows are not zero). With
 a fitted common gain, the column y_model / sigma is added; a fitted sensor offset of the run is
 profiled out by centring the rows over the logged samples (Frisch-Waugh-Lovell: the physical block
 of the inverse is unchanged), J~ = J - mean_k J. The run contributes
@@ -30,6 +31,7 @@ prior sample), R runs, N grid steps, Q = P (+ 1 with the gain).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from pathlib import Path
 
@@ -82,11 +84,13 @@ def duration_s(run: Run) -> float:
 
 def _standing(run: Run, duration: float, dt: float) -> tuple[Run, float, int]:
     """(the run with its idle phase cut to under one grid step, the simulated length [s], the grid
-    samples cut). At idle the machine stands with the drive off: its torque stays below 0.01 N m
-    whatever the parameters, so those rows of J are zero and are not simulated (the run starts from
-    rest where its command does); they still count in the offset's mean (moments)."""
+    samples cut). At idle on level ground the machine stands with the drive off: its torque stays
+    below 0.01 N m whatever the parameters, so those rows of J are zero and are not simulated (the run
+    starts from rest where its command does); they still count in the offset's mean (moments). On a
+    grade the drive holds the machine against the slope at idle, its axle torques react the grade
+    force and depend on the parameters (load split, radii), so such a run is simulated whole."""
     k = int(math.floor(run.settings.get("idle_s", 0.0) / dt + 1e-9))
-    if k == 0:
+    if k == 0 or run.settings.get("grade_pct", 0.0) != 0.0:
         return run, duration, 0
     settings = {**run.settings, "idle_s": max(run.settings["idle_s"] - k * dt, 0.0)}
     return dataclasses.replace(run, settings=settings), duration - k * dt, k
@@ -124,12 +128,18 @@ def moments(model: Model, J, y, mask, speed, standing: int = 0):
     [N m], the mask [R, N], the simulated speed [R, N] [m/s] (jnp, traceable) and the idle samples
     before them that were not simulated (`_standing`: zero rows at rest; a number, the same for every
     run): A the information and D = M^T (K M) h^2 the road term of the module docstring at
-    v_max = 1 m/s (score scales it)."""
-    cols = [J] + ([(mask * y / model.sigma_Nm)[..., None]] if model.gain else [])
+    v_max = 1 m/s (score scales it). One compile per shape."""
+    kernel = _road_kernel(model, J.shape[1], J.shape[1] + standing)
+    return _moments(model.gain, model.offsets, standing, model.sigma_Nm, model.dt_s / model.log_dt_s, kernel,
+                    J, y, mask, speed)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _moments(gain: bool, offsets: bool, standing: int, sigma, h, kernel, J, y, mask, speed):
+    cols = [J] + ([(mask * y / sigma)[..., None]] if gain else [])
     Jq = jnp.concatenate(cols, axis=-1)
-    h = model.dt_s / model.log_dt_s
     extra = 0.0
-    if model.offsets:
+    if offsets:
         n = jnp.maximum(jnp.sum(mask, axis=1) + standing, 1.0)[:, None, None]
         mean = jnp.sum(Jq, axis=1, keepdims=True) / n
         Jq = Jq - mask[..., None] * mean
@@ -137,8 +147,8 @@ def moments(model: Model, J, y, mask, speed, standing: int = 0):
     A = (jnp.einsum("rnq,rnp->rqp", Jq, Jq) + extra) * h
     N = Jq.shape[1]
     M = jnp.abs(speed)[..., None] * Jq
-    kernel = jnp.fft.rfft(jnp.asarray(_road_kernel(model, N, N + standing)))
-    KM = jnp.fft.irfft(jnp.fft.rfft(M, n=2 * N, axis=1) * kernel[None, :, None], n=2 * N, axis=1)[:, :N]
+    K = jnp.fft.rfft(kernel)
+    KM = jnp.fft.irfft(jnp.fft.rfft(M, n=2 * N, axis=1) * K[None, :, None], n=2 * N, axis=1)[:, :N]
     return A, jnp.einsum("rnq,rnp->rqp", M, KM) * h * h
 
 

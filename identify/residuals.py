@@ -47,7 +47,7 @@ def run_inputs(run: Run, params: VehicleParams, dt_s: float, n_steps: int) -> sc
                                 **dataclasses.asdict(cycle_timeline(s)))
     n = u.grade_rad.shape[0]
     idx = np.minimum(np.arange(n_steps), n - 1)
-    return jax.tree.map(lambda a: a[idx], u)
+    return jax.tree.map(lambda a: np.asarray(a)[idx], u)  # on the host: an eager gather per leaf is slow
 
 
 def cycle_timeline(run_settings: dict) -> scenario.SteeringCycle:

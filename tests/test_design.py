@@ -30,6 +30,20 @@ def _criterion(kind="d", targets=None):
     return design.Criterion(kind, np.ones((1, P)), targets)
 
 
+def test_log_det_of_spd_matrices_matches_numpy_over_a_batch_and_a_wide_scale_range():
+    """design.logdet_spd (elimination without pivoting, in jnp) against the sum of the log eigenvalues
+    of SPD matrices built from them, spanning 1e-8..1e4 (a covariance before and after informative
+    runs), and against LAPACK's slogdet: both within the rounding of a condition number of 1e12."""
+    rng = np.random.default_rng(3)
+    Q, _ = np.linalg.qr(rng.standard_normal((5, 7, 7)))
+    eig = 10.0 ** rng.uniform(-8, 4, (5, 7))
+    M = Q @ (eig[..., None] * np.swapaxes(Q, -1, -2))
+    M = 0.5 * (M + np.swapaxes(M, -1, -2))
+    ours = np.asarray(design.logdet_spd(jnp.asarray(M)))
+    np.testing.assert_allclose(ours, np.log(eig).sum(axis=1), rtol=0, atol=1e-4)
+    np.testing.assert_allclose(ours, np.linalg.slogdet(M)[1], rtol=0, atol=1e-4)
+
+
 def test_fisher_information_of_a_linear_gaussian_model_is_JtJ_over_sigma2_and_its_inverse_the_covariance():
     X, sigma = _toy()
     J = X / sigma  # residual rows weighted by 1 / sigma, as residuals.py builds them
@@ -78,6 +92,29 @@ def test_idle_samples_cut_from_the_rollout_give_the_information_of_the_whole_log
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-10, atol=1e-12)
     plain = information.moments(model, jnp.asarray(J[None]), jnp.asarray(y), jnp.ones((1, 10)), jnp.asarray(speed))
     assert not np.allclose(np.asarray(plain[0]), np.asarray(cut[0]))  # the idle samples do count
+
+
+def test_idle_rows_are_zero_on_level_ground_and_not_on_a_grade_so_only_level_idle_is_cut():
+    """The premise of the idle cut, on the fit's own Jacobian of whole logs: at idle on level ground
+    the rows of J vanish (the machine stands), on an 8 % grade they do not (the drive holds it against
+    the slope, and the held torque depends on the load split and radii), so a run on a grade is
+    simulated whole; cutting it gave grade runs' information 0.45-1.4 times the fit's."""
+    from tdyn.identify import design_job
+
+    short = {"protocol": "straight", "idle_s": 2.0, "ramp_s": 2.0, "pedal": 0.4}
+    space = candidates.space([{**short, "grade_pct": [0.0, 8.0]}], "test")
+    config = design_job.DesignConfig(runs=1, refine_steps=0, free=("ground.K_m", "body.cog_x_m"), dt_s=0.05)
+    model, cands, _, _ = design_job.prepare(ROOT / "data/ewh35/vehicle.toml", space, config)
+    runs = [c.run for c in cands]
+    problem = information._problem(model, runs, [4.0, 4.0])
+    _, J, _ = information.residuals.evaluate(problem, problem.x0(model.thetas))
+    C, R, N = np.asarray(problem.arrays.mask).shape
+    rows = np.abs(J[0].reshape(C, R, N, -1)[0])  # the torque channel's rows
+    idle = int(round(2.0 / 0.05))
+    level, grade = (rows[j, :idle].max() / rows[j].max() for j in range(2))
+    assert level < 1e-4 and grade > 0.1, (level, grade)
+    assert information._standing(runs[0], 4.0, 0.05)[2] == idle
+    assert information._standing(runs[1], 4.0, 0.05)[2] == 0
 
 
 def _infos(X, sigma):
