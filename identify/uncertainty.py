@@ -47,10 +47,10 @@ def bandwidth(r_runs: list[np.ndarray], max_lag: int = MAX_LAG) -> int:
         s0 = sum_l gamma_l / gamma_0 = 1 - s + s (1 + rho) / (1 - rho),
         s1 = sum_l |l| gamma_l / gamma_0 = 2 s rho / (1 - rho)^2.
 
-    Continuous in the data (the two branches meet at a2 = a1^2; rho is clipped to +-0.999), so a
-    similar programme gets a similar bandwidth: the white part's share does not move the correlation
-    time the rule sees, only how much of the long-run variance the correlated part holds. White
-    residuals give B of about 2; at most max_lag (docs/model.md section 6.6)."""
+    Continuous in the data (the two branches meet at a2 = a1^2; rho is clipped to +-0.999): the white
+    part's share does not move the correlation time the rule sees, only how much of the long-run
+    variance the correlated part holds, so no small change of the residuals moves B from a few
+    samples to hundreds. White residuals give B of about 2; at most max_lag (docs/model.md section 6.6)."""
     den = sum(float(np.sum(r * r)) for r in r_runs)
     n = sum(r.size for r in r_runs)
     if den == 0.0:
