@@ -153,15 +153,21 @@ def greedy(criterion: Criterion, A0, B0, A, B, k: int) -> list[dict]:
 
 def refine(criterion: Criterion, A_rest, B_rest, info, z0, steps: int = 5, step0: float = 0.25):
     """Projected gradient descent on z in [0, 1]^m (the settings scaled to their ranges) of
-    criterion(A_rest + A(z), B_rest + B(z)), info(z) -> (A(z), B(z)) [S, Q, Q] differentiable;
-    a step goes to clip(z - eta g / max|g|) and is kept where the criterion falls, else eta halves.
-    Returns (z, value at z, value at z0, number of steps kept)."""
-    f = lambda z: value(criterion, A_rest + info(z)[0], B_rest + info(z)[1])
-    both = jax.jit(jax.jacfwd(lambda z: (f(z), f(z)), has_aux=True))
+    criterion(A_rest + A(z), B_rest + B(z)), info(z) -> (A(z), B(z)) [S, Q, Q] differentiable:
+    the gradient's components that push a setting out of its range are dropped, a step goes to
+    clip(z - eta g / max|g|) and is kept where the criterion falls, else eta halves; it stops where
+    no component is left (an optimum at the bounds). Returns (z, value at z, value at z0, number of
+    steps kept)."""
+    def f(z):
+        a, b = info(z)  # traced once: the program is the rollouts' forward-over-forward Jacobian
+        return value(criterion, A_rest + a, B_rest + b)
+
+    both = jax.jit(jax.jacfwd(lambda z: (lambda v: (v, v))(f(z)), has_aux=True))
     z = jnp.asarray(z0, float)
     g, v = both(z)
     first, kept, eta = float(v), 0, step0
     for _ in range(steps):
+        g = jnp.where(((z <= 0.0) & (g > 0)) | ((z >= 1.0) & (g < 0)), 0.0, g)
         scale = float(jnp.max(jnp.abs(g)))
         if not scale > 0:
             break

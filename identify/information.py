@@ -222,6 +222,8 @@ def _settings_fn(candidate: cand.Candidate, keys: tuple, problem):
     run, base = candidate.run, problem.arrays
     block = len(added_masses(problem.base))
     L, t = float(problem.base.body.wheelbase_m), float(problem.base.body.track_m)
+    # the unrefined steer angles, evaluated here: under the refinement's jit every jnp value is traced
+    a0 = np.asarray(steering.ackermann(run.protocol, run.settings["radius_m"], L, t)) if "radius_m" in keys else None
 
     def apply(values):
         u, p = base.inputs, base.params
@@ -233,7 +235,6 @@ def _settings_fn(candidate: cand.Candidate, keys: tuple, problem):
             elif key == "grade_pct":
                 u = dataclasses.replace(u, grade_rad=jnp.full_like(u.grade_rad, jnp.arctan(v / 100.0)))
             elif key == "radius_m":
-                a0 = np.asarray(steering.ackermann(run.protocol, run.settings["radius_m"], L, t))
                 ratio = jnp.where(a0 != 0, steering.ackermann(run.protocol, v, L, t) / np.where(a0 != 0, a0, 1.0), 0.0)
                 u = dataclasses.replace(u, steer_rad=u.steer_rad * ratio)
             else:

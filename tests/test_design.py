@@ -3,6 +3,7 @@ the statistics against a linear-Gaussian toy, the candidate files' refusals, and
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -200,6 +201,40 @@ def test_refinement_raises_the_information_and_stays_in_range():
     z, *_ = design.refine(_criterion("d"), rest, rest, lambda z: ((1.0 + 3.0 * z[0]) * shape[None],) * 2,
                           np.array([0.9]), steps=6)
     assert z[0] == 1.0  # pushed onto the bound, not past it
+    z, v, first, kept = design.refine(_criterion("d"), rest, rest, lambda z: ((1.0 + 3.0 * z[0]) * shape[None],) * 2,
+                                      np.array([1.0]), steps=6)
+    assert z[0] == 1.0 and kept == 0 and v == first  # the optimum at the bound: no component left to move
+
+
+def test_refinement_gradient_through_the_rollouts_matches_finite_differences():
+    """information.traced, the information of a candidate as a function of its continuous settings
+    (a steering cycle's radius and pedal) through the fit's rollouts: at the unrefined settings it is
+    the ranked information, and the criterion's jacfwd through it (the refinement's gradient) matches
+    central differences. The radius's steer angles once broke under the refinement's jit."""
+    from tdyn.identify import design_job
+
+    short = {"idle_s": 1.0, "ramp_s": 2.0, "straight_s": 0.5, "steer_ramp_s": 0.5, "circle_s": 1.0, "stop_s": 0.5}
+    space = candidates.space([{"protocol": "fws", "radius_m": {"lo": 5.0, "hi": 8.0, "n": 2},
+                               "pedal": {"lo": 0.3, "hi": 0.5, "n": 2}, **short}], "test")
+    config = design_job.DesignConfig(runs=1, refine_steps=0, free=("body.cog_x_m",), dt_s=0.05)
+    model, cands, _, criterion = design_job.prepare(ROOT / "data/ewh35/vehicle.toml", space, config)
+    model = dataclasses.replace(model, speed_max=1.5)
+    c = cands[0]
+    keys = information.refinable(c)
+    assert keys == ("pedal", "radius_m")
+    info = jax.jit(information.traced(model, c, keys))
+    v0 = np.array([c.settings[k] for k in keys])
+    A, D, _ = information.information(model, [c.run], [information.duration_s(c.run)], progress=False)
+    a, b = info(jnp.asarray(v0))
+    np.testing.assert_allclose(np.asarray(a), A[:, 0], rtol=1e-8)
+    np.testing.assert_allclose(np.asarray(b), np.asarray(information.score(model, A, D))[:, 0], rtol=1e-8)
+    f = lambda v: design.value(criterion, *info(v))
+    g = np.asarray(jax.jit(jax.jacfwd(f))(jnp.asarray(v0)))
+    step = 1e-4 * v0
+    fd = [(float(f(jnp.asarray(v0 + step * e))) - float(f(jnp.asarray(v0 - step * e)))) / (2 * step[i])
+          for i, e in enumerate(np.eye(2))]
+    assert np.all(np.abs(g) > 0)
+    np.testing.assert_allclose(g, fd, rtol=1e-3)
 
 
 def test_candidate_grids_and_ranges():
