@@ -48,3 +48,23 @@ def test_tdyn_and_pypi_identify_install_side_by_side(tmp_path):
     assert "python" in tags
     assert where == f"{target} identify"
     assert module == "tdyn.identify.job"
+
+
+@pytest.mark.parametrize("given, expected", [
+    ("", "--xla_cpu_use_fusion_emitters=false"),
+    ("--xla_cpu_use_fusion_emitters=true", "--xla_cpu_use_fusion_emitters=true"),
+    ("--xla_force_host_platform_device_count=2",
+     "--xla_force_host_platform_device_count=2 --xla_cpu_use_fusion_emitters=false"),
+])
+def test_import_asks_for_the_classic_cpu_emitters_unless_xla_flags_names_the_flag(given, expected):
+    """On jaxlib 0.10 `import tdyn` adds the flag (docs/model.md section 5) and leaves one the user set
+    alone; on other releases it adds nothing (XLA aborts on a flag it does not know). The process then
+    computes, so XLA accepted the flags."""
+    from importlib import metadata
+
+    code = "import os, tdyn, jax; jax.numpy.ones(1).block_until_ready(); print(os.environ['XLA_FLAGS'])"
+    done = subprocess.run([sys.executable, "-c", code], env={**os.environ, "XLA_FLAGS": given}, cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    on_010 = metadata.version("jaxlib").split(".")[:2] == ["0", "10"]
+    assert done.stdout.strip() == (expected if on_010 else given)
