@@ -99,11 +99,13 @@ def _relative(d, C_u):
 def value(criterion: Criterion, A, B):
     """The criterion of a programme with information A and score covariance B [S, Q, Q], averaged
     over the samples (jnp: jit, vmap and grad clean; one compile per kind and shape)."""
-    return _value(criterion.kind, jnp.asarray(criterion.d), _targets(criterion), A, B)
+    return _value(*_parts(criterion), A, B)
 
 
-def _targets(criterion: Criterion):
-    return None if criterion.targets is None else jnp.asarray(criterion.targets)
+def _parts(criterion: Criterion):
+    """(kind, d, targets) of a criterion as the jitted functions take them (kind static)."""
+    targets = None if criterion.targets is None else jnp.asarray(criterion.targets)
+    return criterion.kind, jnp.asarray(criterion.d), targets
 
 
 @functools.partial(jax.jit, static_argnums=0)
@@ -120,8 +122,7 @@ def _value(kind: str, d, targets, A, B):
 
 def values(criterion: Criterion, A, B) -> np.ndarray:
     """The criterion of many programmes at once: A, B [M, S, Q, Q] -> [M]."""
-    return np.asarray(_values(criterion.kind, jnp.asarray(criterion.d), _targets(criterion), jnp.asarray(A),
-                              jnp.asarray(B)))
+    return np.asarray(_values(*_parts(criterion), jnp.asarray(A), jnp.asarray(B)))
 
 
 @functools.partial(jax.jit, static_argnums=0)

@@ -40,7 +40,6 @@ STEP_LENGTHS = 2.0 ** -np.arange(12)  # damping factors tried at each iteration,
 # array at import, so an entry point can still set the device count)
 
 
-
 def _flat_rates(params, pose, unravel, inputs):
     """f: z [n] -> the rates [n] of the flattened integrated states z at a fixed pose (outputs dropped)."""
     def f(z):
