@@ -9,14 +9,15 @@ Both models sit behind one interface, `tdyn.backend` (`Planar()`, `MJX(terrain=.
 
 import os as _os
 import pathlib as _pathlib
-from importlib import metadata as _metadata
+
+import jaxlib.version as _jaxlib_version
 
 # XLA's CPU backend in jaxlib 0.10 compiles tdyn's programs about twice as fast, and runs them 1.3-1.6x
 # faster, with its classic emitters than with its newer fusion emitters (docs/model.md section 5). XLA
 # reads the flag when its backend starts, so it is set here, before any computation; an XLA_FLAGS that
 # names it wins. Only for the jaxlib minor release where it was measured: XLA aborts the process on a
 # flag it does not know, and a later release may drop this one.
-if (_metadata.version("jaxlib").split(".")[:2] == ["0", "10"]
+if (_jaxlib_version.__version__.split(".")[:2] == ["0", "10"]
         and "xla_cpu_use_fusion_emitters" not in _os.environ.get("XLA_FLAGS", "")):
     _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
 

@@ -6,8 +6,9 @@ or in a sweep's Plan) with
 - `name`: "planar" or "mjx" (NAMES);
 - `steady`: whether it can solve steady states (tdyn.steady solves the planar model only);
 - `stepper(params, inputs0) -> (state0, step)`: the state at rest for the inputs of the first
-  instant, and `step(state, u) -> (state, outputs)`, which advances one logged sample of
-  params.sim.dt_s under the inputs u and returns the outputs at its start (time k dt for sample k).
+  instant, and `step(state, u, u_next) -> (state, outputs)`, which advances one logged sample of
+  params.sim.dt_s, the inputs going from u at its start to u_next at its end, and returns the
+  outputs at its start, under u (time k dt for sample k).
   Planar: vehicle.initial_state and simulate.step (its exact-tangent custom_jvp Rosenbrock step);
   MJX: tdyn.mjx.dynamics.stepper on its terrain, in `substeps` MJX steps per sample;
 - `at_dt(dt_s)`: the backend with its defaults that follow the time step filled in (MJX substeps).
@@ -138,4 +139,4 @@ def rollout(backend: Backend, params: VehicleParams, inputs: Inputs, state0=None
 def channels(backend: Backend, params: VehicleParams, inputs0: Inputs) -> dict[str, jax.ShapeDtypeStruct]:
     """The output channels of one step of backend (name -> shape and dtype), without running it."""
     state0, step = backend.at_dt(params.sim.dt_s).stepper(params, inputs0)
-    return jax.eval_shape(lambda: step(state0, inputs0)[1])
+    return jax.eval_shape(lambda: step(state0, inputs0, inputs0)[1])

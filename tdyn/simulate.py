@@ -2,12 +2,16 @@
 
 The tire slip stiffness against the driveline and body inertia gives time constants well below
 1 ms (at standstill, with slip regularised by v_eps, they shrink further), so explicit schemes need
-dt ~ 0.1 ms. We use the linearly implicit (Rosenbrock) Euler method on the integrated states z:
+dt ~ 0.1 ms. We use the linearly implicit (Rosenbrock) Euler method on the integrated states z of
+the non-autonomous system z' = f(z, u(t)):
 
-    (I - h J) dz = h f(z),   J = df/dz by forward mode (jax.jacfwd),   z <- z + dz,
+    (I - h J) dz = h (f(z, u_k) + f_u (u_k+1 - u_k)),   J = df/dz, f_u = df/du by forward mode,
+    z <- z + dz,
 
 which is L-stable on the linearised dynamics, so dt = 2-5 ms is stable down to standstill, and whose
-fixed points are exactly those of f (steady outputs do not depend on dt). The pose (x, y, psi),
+fixed points are exactly those of f (steady outputs do not depend on dt). The input term is the
+Rosenbrock scheme's time derivative h f_t, with u(t) linear over the step: without it, the step
+answers the input one step late, a lag of dt in every input-driven output (docs/model.md section 3.7). The pose (x, y, psi),
 which no force depends on, follows from the new velocities (semi-implicit Euler).
 
 `rollout(params, state0, inputs)` is jitted once per shape; parameter values are traced, so new
@@ -62,6 +66,17 @@ def _rates(params: VehicleParams, pose, z, inputs: Inputs, unravel):
     return ravel_pytree(rates)[0], outputs
 
 
+def _input_step(inputs: Inputs, inputs_next: Inputs) -> Inputs:
+    """u_k+1 - u_k, the input's change over the step."""
+    return jax.tree.map(jnp.subtract, inputs_next, inputs)
+
+
+def next_inputs(inputs: Inputs) -> Inputs:
+    """The inputs of the following sample, u_k+1 for each k, of inputs with a leading time axis [N];
+    the last one held (u_N = u_N-1)."""
+    return jax.tree.map(lambda a: jnp.concatenate([a[1:], a[-1:]]), inputs)
+
+
 def _advance_pose(pose, dyn1, h):
     """Semi-implicit Euler for the pose (x, y, psi) from the new body velocities."""
     v_x, v_y, r = dyn1.body[0], dyn1.body[1], dyn1.body[2]
@@ -79,81 +94,90 @@ def _finish(state: State, z1, outputs, unravel, h):
     return State(pose=_advance_pose(state.pose, dyn1, h), dyn=dyn1), outputs
 
 
-def _linearise(f, z0, h):
-    """f(z0), its aux and M = I - h J, J = df/dz by forward mode; f: z [n] -> (rates [n], aux)."""
-    def g(z):
-        fz, aux = f(z)
+def _linearise(f, z0, u0, du, h):
+    """r = f(z0, u0) + f_u du, the aux of f(z0, u0) and M = I - h J, J = df/dz, by forward mode
+    over the n states and the one input direction du; f: (z [n], u) -> (rates [n], aux)."""
+    n = z0.shape[0]
+
+    def g(x):
+        fz, aux = f(x[:n], jax.tree.map(lambda a, d: a + x[n] * d, u0, du))
         return fz, (fz, aux)
 
-    J, (fz, aux) = jax.jacfwd(g, has_aux=True)(z0)
-    return fz, aux, jnp.eye(z0.shape[0], dtype=z0.dtype) - h * J
+    x0 = jnp.concatenate([z0, jnp.zeros(1, z0.dtype)])
+    J, (fz, aux) = jax.jacfwd(g, has_aux=True)(x0)
+    return fz + J[:, n], aux, jnp.eye(n, dtype=z0.dtype) - h * J[:, :n]
 
 
-def linearly_implicit_euler(f, z0, h):
-    """One Rosenbrock-Euler step z1 = z0 + (I - h J)^-1 h f(z0), J = df/dz by forward mode.
+def linearly_implicit_euler(f, z0, u0, u1, h):
+    """One Rosenbrock-Euler step z1 = z0 + (I - h J)^-1 h (f(z0, u0) + f_u (u1 - u0)), J = df/dz.
 
-    f: z [n] -> (rates [n], aux); h: step [s]. Returns (z1, aux at z0). The planar rollout's step
-    (with its own tangent, `step`) and the driveline of the 3D backend (tdyn.mjx) take it.
+    f: (z [n], u) -> (rates [n], aux), u a pytree of the inputs u0 at the step's start and u1 at its
+    end; h: step [s]. Returns (z1, aux at (z0, u0)). The planar rollout's step (with its own
+    tangent, `step`) and the driveline of the 3D backend (tdyn.mjx) take it.
     """
-    fz, aux, M = _linearise(f, z0, h)
-    return z0 + solve_dense(M, h * fz), aux
+    r, aux, M = _linearise(f, z0, u0, _input_step(u0, u1), h)
+    return z0 + solve_dense(M, h * r), aux
 
 
-def _linearised(params, state, inputs):
-    """z0, f(z0), the outputs, M = I - h J and the unravel function of the planar state."""
-    z0, unravel = ravel_pytree(state.dyn)
-    fz, outputs, M = _linearise(lambda z: _rates(params, state.pose, z, inputs, unravel), z0, params.sim.dt_s)
-    return z0, fz, outputs, M, unravel
+def _planar_rates(params, pose, unravel):
+    return lambda z, u: _rates(params, pose, z, u, unravel)
 
 
 @jax.custom_jvp
-def step(params: VehicleParams, state: State, inputs: Inputs):
-    """One Rosenbrock-Euler step of size params.sim.dt_s. Returns (new state, outputs at the old one).
+def step(params: VehicleParams, state: State, inputs: Inputs, inputs_next: Inputs):
+    """One Rosenbrock-Euler step of size params.sim.dt_s from the inputs at its start to those at its
+    end (inputs_next). Returns (new state, outputs at the old one, under inputs).
 
     Differentiating it (jax.jvp, jacfwd, grad) uses the exact tangent of the step, written out
-    instead of traced through the nested jacfwd: with dz = M^-1 h f and M = I - h J,
+    instead of traced through the nested jacfwd: with dz = M^-1 h r, r = f + f_u du, M = I - h J,
 
-        d(dz) = M^-1 h (df + dJ dz),
+        d(dz) = M^-1 h (dr + dJ dz),
 
-    where df + dJ dz, with dz held fixed, is the tangent of g(z, p) = f(z, p) + J(z, p) dz, one
-    jvp of f in direction dz. A parameter tangent then costs about two evaluations of f per step,
-    where forward mode through the traced jacfwd costs n + 1 (one per state). (A tangent of dt_s
-    adds M^-1 dh (f + J dz).)
+    where dr + dJ dz, with dz held fixed, is the tangent of G(z, u, du, p) = f + J dz + f_u du, one
+    jvp of f in the direction (dz, du). A parameter tangent then costs about two evaluations of f per
+    step, where forward mode through the traced jacfwd costs n + 2 (one per state and the input
+    direction). (A tangent of dt_s adds M^-1 dh G.)
     """
     z0, unravel = ravel_pytree(state.dyn)
     h = params.sim.dt_s
-    z1, outputs = linearly_implicit_euler(lambda z: _rates(params, state.pose, z, inputs, unravel), z0, h)
+    z1, outputs = linearly_implicit_euler(_planar_rates(params, state.pose, unravel), z0, inputs, inputs_next, h)
     return _finish(state, z1, outputs, unravel, h)
 
 
 @step.defjvp
 def _step_jvp(primals, tangents):
-    params, state, inputs = primals
-    d_params, d_state, d_inputs = tangents
-    z0, fz, outputs, M, unravel = _linearised(params, state, inputs)
+    params, state, inputs, inputs_next = primals
+    d_params, d_state, d_inputs, d_inputs_next = tangents
+    z0, unravel = ravel_pytree(state.dyn)
+    du = _input_step(inputs, inputs_next)
     h = params.sim.dt_s
-    sol = solve_dense(M, jnp.concatenate([h * fz[:, None], jnp.eye(z0.shape[0], dtype=z0.dtype)], axis=1))
+    r, outputs, M = _linearise(_planar_rates(params, state.pose, unravel), z0, inputs, du, h)
+    sol = solve_dense(M, jnp.concatenate([h * r[:, None], jnp.eye(z0.shape[0], dtype=z0.dtype)], axis=1))
     dz, M_inv = sol[:, 0], sol[:, 1:]
 
-    def g(p, pose, z, u):
-        (f, outs), (Jdz, _) = jax.jvp(lambda zz: _rates(p, pose, zz, u, unravel), (z,), (dz,))
-        return f + Jdz, outs
+    def G(p, pose, z, u, du):
+        (f, outs), (lin, _) = jax.jvp(_planar_rates(p, pose, unravel), (z, u), (dz, du))
+        return f + lin, outs
 
     dz0 = ravel_pytree(d_state.dyn)[0]
     dh = d_params.sim.dt_s
-    (g0, _), (dg, d_outputs) = jax.jvp(g, (params, state.pose, z0, inputs), (d_params, d_state.pose, dz0, d_inputs))
+    (g0, _), (dg, d_outputs) = jax.jvp(G, (params, state.pose, z0, inputs, du),
+                                       (d_params, d_state.pose, dz0, d_inputs, _input_step(d_inputs, d_inputs_next)))
     d_z1 = dz0 + M_inv @ (h * dg + dh * g0)
     return jax.jvp(lambda pose, z1, hh, outs: _finish(State(pose=pose, dyn=state.dyn), z1, outs, unravel, hh),
                    (state.pose, z0 + dz, h, outputs), (d_state.pose, d_z1, dh, d_outputs))
 
 
 def scan(body, state0, inputs, checkpoint_steps: int | None = None):
-    """jax.lax.scan of body(state, u) -> (state, outputs) over inputs with a leading time axis [N];
-    with checkpoint_steps, in segments of that many steps under jax.checkpoint (`_segmented_scan`).
-    The rollout of either backend (tdyn.backend.rollout) and of the planar kernel (`rollout`)."""
+    """jax.lax.scan of body(state, u_k, u_k+1) -> (state, outputs) over inputs with a leading time axis
+    [N] (u_k+1 from `next_inputs`); with checkpoint_steps, in segments of that many steps under
+    jax.checkpoint (`_segmented_scan`). The rollout of either backend (tdyn.backend.rollout) and of the
+    planar kernel (`rollout`)."""
+    pairs = (inputs, next_inputs(inputs))
+    paired = lambda state, xs: body(state, *xs)
     if checkpoint_steps is None:
-        return jax.lax.scan(body, state0, inputs)
-    return _segmented_scan(body, state0, inputs, checkpoint_steps)
+        return jax.lax.scan(paired, state0, pairs)
+    return _segmented_scan(paired, state0, pairs, checkpoint_steps)
 
 
 def _rollout(params: VehicleParams, state0: State, inputs: Inputs, checkpoint_steps: int | None = None):

@@ -60,11 +60,11 @@ def test_import_asks_for_the_classic_cpu_emitters_unless_xla_flags_names_the_fla
     """On jaxlib 0.10 `import tdyn` adds the flag (docs/model.md section 5) and leaves one the user set
     alone; on other releases it adds nothing (XLA aborts on a flag it does not know). The process then
     computes, so XLA accepted the flags."""
-    from importlib import metadata
+    import jaxlib.version
 
     code = "import os, tdyn, jax; jax.numpy.ones(1).block_until_ready(); print(os.environ['XLA_FLAGS'])"
     done = subprocess.run([sys.executable, "-c", code], env={**os.environ, "XLA_FLAGS": given}, cwd=ROOT,
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    on_010 = metadata.version("jaxlib").split(".")[:2] == ["0", "10"]
+    on_010 = jaxlib.version.__version__.split(".")[:2] == ["0", "10"]
     assert done.stdout.strip() == (expected if on_010 else given)

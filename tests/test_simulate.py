@@ -106,17 +106,19 @@ def test_rollout_gradients_match_central_differences():
 
 def test_written_out_tangent_of_the_step_equals_forward_mode_through_it():
     """simulate.step's custom JVP against jax.jacfwd traced through the plain step (step.fun), over
-    a start from rest that passes through the transient, with a time-step tangent as well."""
+    a start from rest that passes through the transient, with tangents of the time step and of the
+    inputs (a scale of the speed command, so u_k and u_k+1 both carry one) as well."""
     fields = FIELDS + ("sim.dt_s",)
-    x0 = jnp.stack([tdyn.get_field(REF, n) for n in fields])
+    x0 = jnp.concatenate([jnp.stack([tdyn.get_field(REF, n) for n in fields]), jnp.ones(1)])
     u = scenario.straight(1.5, float(REF.sim.dt_s), 3.0, ramp_s=0.5)
 
     def torques(step, values):
         p = REF
         for name, v in zip(fields, values):
             p = tdyn.set_field(p, name, v)
-        s0 = tdyn.initial_state(p, jax.tree.map(lambda a: a[0], u))
-        _, out = jax.lax.scan(lambda s, uu: step(p, s, uu), s0, u)
+        us = dataclasses.replace(u, carrier_speed_rad_s=u.carrier_speed_rad_s * values[-1])
+        s0 = tdyn.initial_state(p, jax.tree.map(lambda a: a[0], us))
+        _, out = jax.lax.scan(lambda s, uu: step(p, s, *uu), s0, (us, simulate.next_inputs(us)))
         return jnp.stack([out["front_axle_torque_Nm"], out["x_m"]])[:, ::25]
 
     written = jax.jit(jax.jacfwd(lambda x: torques(simulate.step, x)))(x0)
@@ -124,6 +126,43 @@ def test_written_out_tangent_of_the_step_equals_forward_mode_through_it():
     scale = np.max(np.abs(traced), axis=(0, 1))
     assert np.all(scale > 0)
     np.testing.assert_array_less(np.max(np.abs(written - traced), axis=(0, 1)) / scale, 1e-10)
+
+
+def test_the_step_follows_a_ramp_input_without_lag():
+    """z' = lam (u(t) - z) under the ramp u = t: the exact solution trails u by 1 / lam once the
+    transient has died. The step with the input term f_u (u_k+1 - u_k) is backward Euler, whose ramp
+    solution trails by exactly 1 / lam at any h; without it (input held over the step) by 1 / lam + h."""
+    lam, h = 20.0, 0.01
+    f = lambda z, u: (lam * (u - z), None)
+
+    def body(z, k):
+        z1, _ = simulate.linearly_implicit_euler(f, z, k * h, (k + 1) * h, h)
+        return z1, z1
+
+    ks = jnp.arange(400.0)
+    z = np.asarray(jax.lax.scan(body, jnp.zeros(1), ks)[1])[:, 0]
+    trail = (ks + 1) * h - z
+    np.testing.assert_allclose(trail[-50:], 1 / lam, rtol=1e-9)
+
+
+def test_input_driven_outputs_do_not_lag_with_the_time_step():
+    """The speed during a speed-command ramp at dt = 10 and 5 ms against 0.5 ms: the time shift that
+    best maps the coarse trace onto the fine one stays under 0.2 ms (the step held the input over the
+    step before, which lagged it by about dt: 9.6 ms at 10 ms)."""
+    def speed(dt):
+        p = tdyn.set_field(REF, "sim.dt_s", dt)
+        u = scenario.straight(4.0, dt, 3.0, ramp_s=4.0)
+        _, out = simulate.rollout(p, tdyn.initial_state(p, jax.tree.map(lambda a: a[0], u)), u)
+        return np.arange(u.pedal.shape[0]) * dt, np.asarray(out["vehicle_speed_mps"])
+
+    t_ref, y_ref = speed(0.0005)
+    slope = np.gradient(y_ref, t_ref)
+    for dt in (0.01, 0.005):
+        t, y = speed(dt)
+        mid = (t > 1.5) & (t < 3.5)
+        dy = np.interp(t[mid], t_ref, slope)
+        lag = np.sum((np.interp(t[mid], t_ref, y_ref) - y[mid]) * dy) / np.sum(dy * dy)
+        assert abs(lag) < 2e-4, (dt, lag)
 
 
 def test_reverse_mode_through_the_rollout_matches_forward_mode():

@@ -111,7 +111,7 @@ def _n_q(params):
     return dl.coordinates(params.driveline).shape[1]
 
 
-def _substep(mx, layout, params, terrain, state: State3D, u: Inputs, h):
+def _substep(mx, layout, params, terrain, state: State3D, u: Inputs, u_end: Inputs, h):
     _, mjx = _mujoco.load()
     d = state.data
     d = d.replace(qpos=d.qpos.at[layout.steer_q].set(u.steer_rad),
@@ -120,11 +120,11 @@ def _substep(mx, layout, params, terrain, state: State3D, u: Inputs, h):
     k = wheel_kinematics(params, terrain, layout, d, u.grade_rad)
     n_q = _n_q(params)
 
-    def f(z):
-        w = vehicle.wheels(params, k.W, k.vxw, k.vyw, z[:n_q], z[n_q:], u)
+    def f(z, uu):
+        w = vehicle.wheels(params, k.W, k.vxw, k.vyw, z[:n_q], z[n_q:], uu)
         return jnp.concatenate([w.q_rate, w.drive_rate]), w
 
-    z1, w = simulate.linearly_implicit_euler(f, state.z, h)
+    z1, w = simulate.linearly_implicit_euler(f, state.z, u, u_end, h)
     F = w.Fxw[:, None] * k.e_x + w.Fy[:, None] * k.e_y + k.W[:, None] * k.n
     tau = jnp.cross(-k.dist[:, None] * k.n, F)
     R_k = d.xmat[layout.knuckle]
@@ -191,21 +191,25 @@ def initial_state(params: VehicleParams, inputs0: Inputs, terrain=None) -> State
 
 
 def stepper(params: VehicleParams, inputs0: Inputs, terrain, substeps: int):
-    """(state at rest, sample step): step(state, u) -> (state, outputs) advances one logged sample of
-    params.sim.dt_s in `substeps` MJX steps under inputs u, logging the outputs of its first sub-step.
-    The step is wrapped in jax.checkpoint; scan it over the samples (tdyn.backend.MJX is this stepper)."""
+    """(state at rest, sample step): step(state, u, u_next) -> (state, outputs) advances one logged
+    sample of params.sim.dt_s in `substeps` MJX steps, the inputs linear from u at its start to u_next
+    at its end (sub-step j from u + (j / substeps) (u_next - u) to the next such point), logging the
+    outputs of its first sub-step. The step is wrapped in jax.checkpoint; scan it over the samples
+    (tdyn.backend.MJX is this stepper)."""
     _, mx, layout = mdl.base(params.body.added_mass_kg.shape[-1])
     h = params.sim.dt_s / substeps
     mx = mdl.parametrise(mx, layout, params, h)
 
-    def substep(state, u):
-        new, (d, k, w) = _substep(mx, layout, params, terrain, state, u, h)
+    def substep(state, u, u_end):
+        new, (d, k, w) = _substep(mx, layout, params, terrain, state, u, u_end, h)
         return new, _outputs(params, layout, d, k, w, state.heading)
 
     @jax.checkpoint
-    def sample(state, u):
+    def sample(state, u, u_next):
         # One traced copy of the sub-step; the sample logs the outputs of its first.
-        state, outs = jax.lax.scan(lambda c, _: substep(c, u), state, None, length=substeps)
+        at = lambda a: jax.tree.map(lambda x, y: x + a * (y - x), u, u_next)
+        fractions = jnp.arange(substeps, dtype=params.sim.dt_s.dtype) / substeps
+        state, outs = jax.lax.scan(lambda c, a: substep(c, at(a), at(a + 1.0 / substeps)), state, fractions)
         out = jax.tree.map(lambda a: a[0], outs)
         return state._replace(heading=state.heading + params.sim.dt_s * out["yaw_rate_rad_s"]), out
 
