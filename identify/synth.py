@@ -32,7 +32,8 @@ import numpy as np
 
 from tdyn.identify import residuals
 from tdyn.identify.dataset import RUN_NUMBERS, Run
-from tdyn import files, limits, outputs, reading, simulate, steering
+from tdyn import backend, files, limits, outputs, reading, simulate, steering
+from tdyn.progress import bar as progress_bar
 from tdyn.params import SCHEMA, ParamError, added_masses, apply_overrides, from_dict, read_toml, stack, with_added_masses
 from tdyn.vehicle import initial_state
 from tdyn.vehicle_file import check_partial
@@ -111,22 +112,56 @@ def band_noise(rng, n, band, rate):
     return b / rms if rms > 0 else b
 
 
-def simulate_runs(params, runs: list[Run], dt_s: float, durations: list[float]):
-    """Noise-free front-axle torque and speed of every run, one batched rollout. Returns a list of
-    (t [n], {channel: [n]})."""
+KEPT = ("front_axle_torque_Nm", "rear_axle_torque_Nm", "vehicle_speed_mps")
+CHUNK_S = 5.0  # simulated time per compiled call of the 3D rollout [s]: the progress bar's step
+
+
+def simulate_runs(params, runs: list[Run], dt_s: float, durations: list[float], model: backend.Backend = backend.Planar(),
+                  progress: bool = False):
+    """Noise-free front-axle torque and speed of every run, rolled out as one batch on `model`: the
+    planar model in one batched rollout, the 3D model (tdyn.mjx) vmapped over the runs in time chunks
+    (rollout_3d; a progress bar on stderr when `progress`). Returns a list of (t [n], {channel: [n]})."""
     N = max(int(round(d / dt_s)) + 1 for d in durations)
     carried = added_masses(params)
     M = max(1, max(len(carried) + len(r.added_mass) for r in runs))
     P = stack([with_added_masses(params, carried + list(r.added_mass), M) for r in runs])
     U = jax.tree.map(lambda *a: np.stack(a), *[residuals.run_inputs(r, params, dt_s, N) for r in runs])
-    S0 = jax.vmap(lambda q, u: initial_state(q, jax.tree.map(lambda a: a[0], u)))(P, U)
-    _, out = simulate.batch_rollout(P, S0, U)
-    out = jax.device_get({k: out[k] for k in ("front_axle_torque_Nm", "rear_axle_torque_Nm", "vehicle_speed_mps")})
+    if isinstance(model, backend.Planar):
+        S0 = jax.vmap(lambda q, u: initial_state(q, jax.tree.map(lambda a: a[0], u)))(P, U)
+        _, out = simulate.batch_rollout(P, S0, U)
+        out = jax.device_get({k: out[k] for k in KEPT})
+    else:
+        out = rollout_3d(model.at_dt(dt_s), P, U, dt_s, progress)
     res = []
     for i, d in enumerate(durations):
         n = int(round(d / dt_s)) + 1
         res.append((np.arange(n) * dt_s, {k: v[i, :n] for k, v in out.items()}))
     return res
+
+
+def rollout_3d(model: backend.MJX, P, U, dt_s: float, progress: bool) -> dict:
+    """The KEPT channels [R, N] of the runs P, U ([R] vehicles, [R, N] inputs) on the 3D backend
+    (substeps set): one compiled call, jax.vmap over the runs, per chunk of at most CHUNK_S of simulated
+    time, each starting from the state the last one ended in (the scan split in time: the same samples
+    as one scan over N). Vmapped, nine runs step about 3.5 times as fast as one by one (2-core CPU)."""
+    N = U.grade_rad.shape[1]
+    chunks = -(-N // max(1, int(round(CHUNK_S / dt_s))))
+    k = -(-N // chunks)  # equal chunks of at most CHUNK_S, the last padded by fewer than `chunks` samples
+    last = np.minimum(np.arange(chunks * k), N - 1)  # the last inputs held over the padding
+    U = jax.tree.map(lambda a: np.asarray(a)[:, last], U)
+    start = jax.jit(jax.vmap(lambda q, u0: model.stepper(q, u0)[0]))
+    state = start(P, jax.tree.map(lambda a: a[:, 0], U))
+    step = jax.jit(jax.vmap(lambda q, u, s: backend.rollout(model, q, u, s)))
+    bar = progress_bar(chunks * k, f"3D rollout of {U.grade_rad.shape[0]} runs", " samples") if progress else None
+    parts = []
+    for c in range(chunks):
+        state, out = step(P, jax.tree.map(lambda a: a[:, c * k:(c + 1) * k], U), state)
+        parts.append(jax.device_get({key: out[key] for key in KEPT}))
+        if bar is not None:
+            bar.update(k)
+    if bar is not None:
+        bar.close()
+    return {key: np.concatenate([p[key] for p in parts], axis=1)[:, :N] for key in KEPT}
 
 
 STEERING_ONLY = ("radius_m", "straight_s", "steer_ramp_s", "circle_s", "stop_s")
@@ -155,6 +190,21 @@ def run_toml(rid: str, run: Run) -> list[str]:
     return lines
 
 
+def model_text(model: backend.Backend) -> str:
+    """The backend that simulated a campaign, for its provenance: the planar model, or the 3D one with
+    its sub-steps and its ground, every road component z_i = a_i sin(k_i . (x, y) + phi_i) as its
+    amplitude a_i [m], wavelength 2 pi / |k_i| [m] and direction atan2(k_y, k_x) [deg] to the path."""
+    if isinstance(model, backend.Planar):
+        return "the planar model (docs/model.md section 3.7)"
+    road = model.terrain
+    waves = [] if road is None else zip(*(np.asarray(x, float) for x in (road.amplitude_m, road.k_x_rad_per_m,
+                                                                           road.k_y_rad_per_m)))
+    text = [f"{a:g} m amplitude, {2 * math.pi / math.hypot(kx, ky):.3g} m wavelength at "
+            f"{math.degrees(math.atan2(ky, kx)):.3g} deg" for a, kx, ky in waves]
+    ground = "an uneven road (tdyn.mjx.terrain.uneven: " + "; ".join(text) + ")" if text else "flat ground"
+    return f"the 3D backend (tdyn.mjx, MuJoCo MJX, {model.substeps} sub-steps per sample; docs/model.md section 3.9) on {ground}"
+
+
 def _step(rate_hz: float) -> float:
     """The simulation step 1 / rate_hz [s], refused (argument "rate_hz") outside the range of sim.dt_s."""
     spec = SCHEMA["sim"]["dt_s"]
@@ -166,10 +216,13 @@ def _step(rate_hz: float) -> float:
 
 def synthesize(vehicle: Path, truth: Path, noise: dict, seed: int, out: Path, programme=PROGRAMME,
                rate_hz: float = RATE_HZ, overrides=(), name: str | None = None, command: str = "",
-               noise_file: Path | None = None) -> Path:
+               noise_file: Path | None = None, model: backend.Backend = backend.Planar(),
+               progress: bool = False) -> Path:
     """Write a synthetic dataset folder at `out` (as a whole: built beside it, then renamed; tdyn.outputs,
     which checks the folder first). The truth file (and the noise file, when given) are copied into it
-    as truth.toml and noise.toml."""
+    as truth.toml and noise.toml. model: the backend that simulates the runs (tdyn.backend: the planar
+    model, or the 3D one on its terrain, at rate_hz with its sub-steps; the provenance names it);
+    progress: a progress bar on stderr over the 3D rollout."""
     outputs.check(out, "synth")
     dt = _step(rate_hz)
     params = truth_vehicle(vehicle, truth, [*overrides, ("sim.dt_s", dt)])
@@ -184,7 +237,7 @@ def synthesize(vehicle: Path, truth: Path, noise: dict, seed: int, out: Path, pr
     steps = cycle / dt
     limits.check(steps * len(runs) * limits.ROLLOUT_BYTES_PER_STEP,
                  f"= {rate_hz:g} Hz: {len(runs)} logs of {cycle:g} s ({steps:.3g} steps each)", "rate_hz")
-    logs = simulate_runs(params, runs, dt, [cycle] * len(runs))
+    logs = simulate_runs(params, runs, dt, [cycle] * len(runs), model, progress)
     rng = np.random.Generator(np.random.PCG64(seed))
     v_max = max(float(np.max(np.abs(c["vehicle_speed_mps"]))) for _, c in logs) or 1.0
     out = Path(out)
@@ -202,7 +255,8 @@ def synthesize(vehicle: Path, truth: Path, noise: dict, seed: int, out: Path, pr
         sigma = noise["white_Nm"] if noise["white_Nm"] > 0 else 10.0
         noisy = any(noise[k] > 0 for k in ("white_Nm", "offset_Nm", "road_Nm"))
         provenance = (f"SYNTHETIC: simulated by tdyn synth{' (' + command + ')' if command else ''} from the vehicle "
-                      f"{Path(vehicle).name} with the true values of truth.toml, seed {seed}, "
+                      f"{Path(vehicle).name} with the true values of truth.toml, on {model_text(model.at_dt(dt))}, "
+                      f"seed {seed}, "
                       + ("noise model in [noise] (identify/synth.py documents it)." if noisy else "no noise."))
         vehicle_rel = os.path.relpath(Path(vehicle).resolve(), out.resolve())
         files.atomic_write_text(work / "dataset.toml", _dataset_toml(

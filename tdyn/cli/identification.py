@@ -71,14 +71,17 @@ def cmd_check(args) -> int:
 
 
 def _synth_command(args) -> str:
-    """This synth command, rebuilt from its parsed arguments for the provenance (--rate-hz and --set
-    only when given)."""
+    """This synth command, rebuilt from its parsed arguments for the provenance (--rate-hz, --backend,
+    the road and --set only when given)."""
     from tdyn.identify import synth
 
     words = ["tdyn", "synth", args.vehicle, "--truth", args.truth]
     words += ["--noise", args.noise] if args.noise is not None else []
     words += ["--seed", str(args.seed)]
     words += ["--rate-hz", f"{args.rate_hz:g}"] if args.rate_hz != synth.RATE_HZ else []
+    words += ["--backend", args.backend] if args.backend != "planar" else []
+    if args.road_amplitude_m > 0:
+        words += ["--road-amplitude-m", f"{args.road_amplitude_m:g}", "--road-wavelength-m", f"{args.road_wavelength_m:g}"]
     for item in args.programme:
         words += ["--programme", item]
     for item in args.set:
@@ -93,8 +96,10 @@ def cmd_synth(args) -> int:
     out = synth.synthesize(Path(args.vehicle), Path(args.truth), synth.read_noise(args.noise), args.seed, Path(args.out),
                            programme=programme, rate_hz=args.rate_hz, overrides=overrides(args.set),
                            command=_synth_command(args) if args.record_command else "",
-                           noise_file=Path(args.noise) if args.noise not in (None, "none") else None)
-    print(f"wrote {out}/ ({len(programme)} runs, SYNTHETIC); check it with: tdyn check {out}")
+                           noise_file=Path(args.noise) if args.noise not in (None, "none") else None,
+                           model=model(args), progress=True)
+    print(f"wrote {out}/ ({len(programme)} runs on the {args.backend} backend, SYNTHETIC); check it with: "
+          f"tdyn check {out}")
     return 0
 
 

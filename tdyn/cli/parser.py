@@ -32,6 +32,16 @@ relief flow, motor torque and speed); with --steady: summary.json and steady.png
 """
 
 
+EPILOG_SYNTH = """\
+examples:
+  tdyn synth data/ewh35/vehicle.toml --truth data/ewh35/campaign/truth.toml --noise data/ewh35/campaign/noise.toml \
+      --seed 1 --out out/campaign
+  tdyn synth data/ewh35/vehicle.toml --truth data/ewh35/campaign/truth.toml --noise none --rate-hz 200 \
+      --backend mjx --road-amplitude-m 0.02 --out out/clean3d
+      noise-free, simulated by the 3D model on a 2 cm test road (for tdyn degrade; docs/model.md section 6.11)
+"""
+
+
 EPILOG_SWEEP = """\
 examples:
   tdyn sweep data/ewh35/vehicle.toml --steady --grid body.cog_x_m=1.0:2.0:21 --out out/lor
@@ -165,6 +175,14 @@ def distributed_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"with --distributed: a process silent this long is taken for dead (default {distributed.HEARTBEAT_S})")
 
 
+def road_arguments(p: argparse.ArgumentParser) -> None:
+    """--road-amplitude-m and --road-wavelength-m: the 3D backend's uneven test road (cli.arguments.model)."""
+    p.add_argument("--road-amplitude-m", type=finite("--road-amplitude-m", 0.0, 0.2), default=0.0,
+                   help="mjx: amplitude of the uneven test road (tdyn.mjx.terrain.uneven) [m] (default 0: flat)")
+    p.add_argument("--road-wavelength-m", type=positive("--road-wavelength-m"), default=3.0,
+                   help="mjx: wavelength of the uneven test road [m] (default 3)")
+
+
 def degrade_arguments(sub) -> None:
     """`tdyn degrade`: its flags, one per field of identify.degrade.Logger."""
     from tdyn.identify.degrade import RANGES, Logger
@@ -253,10 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="planar: the planar model (default); mjx: the 3D model on MuJoCo MJX (roll, pitch, tire "
                         "vertical dynamics, grades as planes, uneven ground; rollouts from rest only; needs "
                         "pip install 'tdyn[mjx]')")
-    s.add_argument("--road-amplitude-m", type=finite("--road-amplitude-m", 0.0, 0.2), default=0.0,
-                   help="mjx: amplitude of the uneven test road (tdyn.mjx.terrain.uneven) [m] (default 0: flat)")
-    s.add_argument("--road-wavelength-m", type=positive("--road-wavelength-m"), default=3.0,
-                   help="mjx: wavelength of the uneven test road [m] (default 3)")
+    road_arguments(s)
     s.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     s.set_defaults(func=simulation.cmd_simulate)
 
@@ -373,8 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Simulate the seed study's test programme (straight, block rear, block front; FWS "
                                     "and 4WS at 8.8, 6.6, 4.7 m) with the truth laid over the vehicle, add the documented "
                                     "noise (identify/synth.py) and write a dataset folder labelled synthetic.",
-                        epilog="example:\n  tdyn synth data/ewh35/vehicle.toml --truth data/ewh35/campaign/truth.toml "
-                               "--noise data/ewh35/campaign/noise.toml --seed 1 --out out/campaign",
+                        epilog=EPILOG_SYNTH,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     sy.add_argument("vehicle", help="vehicle TOML (the fit's starting values)")
     sy.add_argument("--truth", required=True, help="partial vehicle TOML: the true values")
@@ -386,6 +400,11 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--programme", action="append", default=[], metavar="DATASET_TOML",
                     help="simulate the [[run]] tables of this dataset.toml (a dataset's, or the skeleton of tdyn design) "
                          "instead of the seed study's programme (repeatable: the runs of every file)")
+    sy.add_argument("--backend", choices=backend.NAMES, default="planar",
+                    help="the model that simulates the runs: planar (default) or mjx, the 3D model (roll, pitch, "
+                         "tire vertical dynamics; on the uneven road of --road-amplitude-m; a 60 s programme of nine "
+                         "runs takes about a minute at 200 Hz; docs/model.md section 10)")
+    road_arguments(sy)
     sy.add_argument("--record-command", action="store_true", help="write this command line into the provenance")
     sy.add_argument("--out", required=True, metavar="DIR", help="dataset folder to write (replaced atomically)")
     sy.set_defaults(func=identification.cmd_synth)
