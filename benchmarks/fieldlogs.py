@@ -5,7 +5,7 @@
                                                                  then the same with the sensor model off
     python benchmarks/fieldlogs.py seeds [--seeds 20] [--out DIR]   one clean campaign, one logger,
                                                                  --seeds degradations: interval coverage
-    python benchmarks/fieldlogs.py mjx [--seeds 20] [--road-amplitude-m 0.02] [--road-wavelength-m 3]
+    python benchmarks/fieldlogs.py mjx [--seeds 20] [--road-amplitude-m 0.02] [--road-wavelength-m 3] [--show]
                                                                  the same with the clean campaign simulated
                                                                  by the 3D backend on an uneven road
 
@@ -22,7 +22,8 @@ truth, the mean relative error and the mean error in standard errors, the same f
 delay, the offsets and drifts inside, the adequacy warnings and the fit times. mjx fits the planar
 model to logs the 3D model made (`tdyn synth --backend mjx`, docs/model.md sections 3.9, 6.11): roll,
 pitch, tire vertical dynamics and the road's wind-up are not in the fitted model, so its coverage
-says what the planar intervals are worth on a machine the planar model only approximates.
+says what the planar intervals are worth on a machine the planar model only approximates. --show
+prints the table of the fits a run wrote so far (one cut short) without fitting.
 """
 
 from __future__ import annotations
@@ -208,7 +209,7 @@ def show_cover(c: dict, meta: dict) -> None:
     for name, r in c["rows"].items():
         err = "-" if r["error_rel"] is None else f"{100 * r['error_rel']:+.2f} %"
         z = "-" if r["z"] is None else f"{r['z']:+.2f}"
-        se = "-" if r["stderr"] is None else f"{r['stderr']:.3g} ({100 * r['stderr'] / abs(r['truth']):.2g} %)"
+        se = "-" if r["stderr"] is None else f"{r['stderr']:.3g} ({100 * r['stderr'] / abs(r['truth']):.3g} %)"
         print(f"| {name} | {r['truth']:.4g} | {r['estimate']:.4g} | {r['inside']} of {n} | {err} | {se} | {z} |")
     inside, total = c["offsets_drifts_inside"]
     lo, avg, hi = c["wall_s"]
@@ -226,8 +227,14 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("."))
     ap.add_argument("--campaigns", nargs="+", choices=list(TRUTHS), default=list(TRUTHS), help="which campaigns")
     ap.add_argument("--no-off", action="store_true", help="skip the fits with the sensor model off")
+    ap.add_argument("--show", action="store_true", help="seeds, mjx: print the coverage table of the fits in "
+                    "DIR/fieldlogs-WHAT.json (a run cut short) instead of fitting")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.show:
+        record = json.loads((args.out / f"fieldlogs-{args.what}.json").read_text())
+        show_cover(cover(record["fits"]), record["campaign"])
+        return
     if args.what == "campaigns":
         res = campaigns(args.out, args.campaigns, not args.no_off)
         (args.out / "fieldlogs-campaigns.json").write_text(json.dumps(res, indent=1, default=str))
