@@ -402,8 +402,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "instead of the seed study's programme (repeatable: the runs of every file)")
     sy.add_argument("--backend", choices=backend.NAMES, default="planar",
                     help="the model that simulates the runs: planar (default) or mjx, the 3D model (roll, pitch, "
-                         "tire vertical dynamics; on the uneven road of --road-amplitude-m; a 60 s programme of nine "
-                         "runs takes about a minute at 200 Hz; docs/model.md section 10)")
+                         "tire vertical dynamics; on the uneven road of --road-amplitude-m; the seed programme, nine "
+                         "64 s runs, takes about a minute at 200 Hz on two CPU cores; docs/model.md section 10)")
     road_arguments(sy)
     sy.add_argument("--record-command", action="store_true", help="write this command line into the provenance")
     sy.add_argument("--out", required=True, metavar="DIR", help="dataset folder to write (replaced atomically)")
