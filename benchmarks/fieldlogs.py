@@ -172,26 +172,28 @@ def seeds(out: Path, n: int, model=backend.Planar(), what: str = "seeds") -> dic
 
 def cover(res: dict) -> dict:
     """Per parameter over the fits: how many 95 % intervals hold the truth, the mean estimate, its
-    relative error (estimate - truth) / truth, the mean standard error se and the mean error in
-    standard errors z = (estimate - truth) / se; per
+    relative error (estimate - truth) / truth, the median standard error se and the median error in
+    standard errors z = (estimate - truth) / se (medians: under misfit a fit near a bound can report
+    a vanishing se), how many fits ended at a bound; per
     sensor term (gain, delay) the same; the offsets and drifts inside; the adequacy warnings,
     the fit times [s] and the worst run's residual RMS [N m] (means over the fits)."""
     fits = list(res.values())
     mean = lambda xs: float(np.mean(xs)) if xs else None
+    median = lambda xs: float(np.median(xs)) if xs else None
     rows = {}
     for name in fits[0]["parameters"]:
         p = [f["parameters"][name] for f in fits]
         rows[name] = {"inside": sum(bool(x["in95"]) for x in p), "truth": p[0]["truth"],
                       "estimate": mean([x["estimate"] for x in p]), "error_rel": mean([x["error_rel"] for x in p]),
-                      "z": mean([(x["estimate"] - x["truth"]) / x["stderr"] for x in p if x["stderr"]]),
-                      "stderr": mean([x["stderr"] for x in p if x["stderr"]])}
+                      "z": median([(x["estimate"] - x["truth"]) / x["stderr"] for x in p if x["stderr"]]),
+                      "stderr": median([x["stderr"] for x in p if x["stderr"]]), "at_bound": sum(bool(x["at_bound"]) for x in p)}
     for name in ("gain", "delay"):
         s = [f["sensor"][name] for f in fits]
         rows[name] = {"inside": sum(bool(x["truth_in_ci95"]) for x in s), "truth": s[0]["truth"],
                       "estimate": mean([x["estimate"] for x in s]),
                       "error_rel": mean([x["estimate"] / x["truth"] - 1 for x in s]),
-                      "z": mean([(x["estimate"] - x["truth"]) / x["stderr"] for x in s if x["stderr"]]),
-                      "stderr": mean([x["stderr"] for x in s if x["stderr"]])}
+                      "z": median([(x["estimate"] - x["truth"]) / x["stderr"] for x in s if x["stderr"]]),
+                      "stderr": median([x["stderr"] for x in s if x["stderr"]]), "at_bound": 0}
     terms = [v["truth_in_ci95"] for f in fits for n, v in f["sensor"].items() if n.startswith(("offset", "drift"))]
     walls = [f["wall_s"] for f in fits]
     return {"n": len(fits), "rows": rows, "offsets_drifts_inside": [sum(map(bool, terms)), len(terms)],
@@ -204,13 +206,15 @@ def show_cover(c: dict, meta: dict) -> None:
     """The coverage as a Markdown table (benchmarks/RESULTS.md)."""
     n = c["n"]
     print(f"\n{n} seeds, clean campaign at {meta['rate_Hz']:g} Hz on {meta['model']}; {meta['machine']}, {meta['date']}\n")
-    print("| parameter | truth | mean estimate | 95 % interval holds the truth | mean error | mean stderr | mean error / stderr |")
-    print("|---|---|---|---|---|---|---|")
+    print("| parameter | truth | mean estimate | 95 % interval holds the truth | mean error | median stderr | "
+          "median error / stderr | at a bound |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, r in c["rows"].items():
         err = "-" if r["error_rel"] is None else f"{100 * r['error_rel']:+.2f} %"
         z = "-" if r["z"] is None else f"{r['z']:+.2f}"
         se = "-" if r["stderr"] is None else f"{r['stderr']:.3g} ({100 * r['stderr'] / abs(r['truth']):.3g} %)"
-        print(f"| {name} | {r['truth']:.4g} | {r['estimate']:.4g} | {r['inside']} of {n} | {err} | {se} | {z} |")
+        print(f"| {name} | {r['truth']:.4g} | {r['estimate']:.4g} | {r['inside']} of {n} | {err} | {se} | {z} | "
+              f"{r['at_bound']} |")
     inside, total = c["offsets_drifts_inside"]
     lo, avg, hi = c["wall_s"]
     print(f"\noffsets and drifts inside their 95 % intervals: {inside} of {total}; adequacy warnings: "
