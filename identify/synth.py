@@ -151,11 +151,12 @@ def rollout_3d(model: backend.MJX, P, U, dt_s: float, progress: bool) -> dict:
     U = jax.tree.map(lambda a: np.asarray(a)[:, last], U)
     start = jax.jit(jax.vmap(lambda q, u0: model.stepper(q, u0)[0]))
     state = start(P, jax.tree.map(lambda a: a[:, 0], U))
-    step = jax.jit(jax.vmap(lambda q, u, s: backend.rollout(model, q, u, s)))
+    step = jax.jit(jax.vmap(lambda q, u, s, after: backend.rollout(model, q, u, s, after=after)))
     bar = progress_bar(chunks * k, f"3D rollout of {U.grade_rad.shape[0]} runs", " samples") if progress else None
     parts = []
     for c in range(chunks):
-        state, out = step(P, jax.tree.map(lambda a: a[:, c * k:(c + 1) * k], U), state)
+        after = jax.tree.map(lambda a: a[:, min((c + 1) * k, a.shape[1] - 1)], U)  # the next chunk's first
+        state, out = step(P, jax.tree.map(lambda a: a[:, c * k:(c + 1) * k], U), state, after)
         parts.append(jax.device_get({key: out[key] for key in KEPT}))
         if bar is not None:
             bar.update(k)

@@ -118,22 +118,24 @@ def by_name(name: str, **options) -> Backend:
 
 
 @functools.partial(jax.jit, static_argnames="checkpoint_steps")
-def _rollout(backend: Backend, params: VehicleParams, inputs: Inputs, state0, checkpoint_steps: int | None):
+def _rollout(backend: Backend, params: VehicleParams, inputs: Inputs, state0, checkpoint_steps: int | None, after):
     start, step = backend.stepper(params, jax.tree.map(lambda a: a[0], inputs))
-    return simulate.scan(step, start if state0 is None else state0, inputs, checkpoint_steps)
+    return simulate.scan(step, start if state0 is None else state0, inputs, checkpoint_steps, after)
 
 
 def rollout(backend: Backend, params: VehicleParams, inputs: Inputs, state0=None,
-            checkpoint_steps: int | None = None):
+            checkpoint_steps: int | None = None, after: Inputs | None = None):
     """Roll the vehicle out on backend over inputs with a leading time axis [N] (scenario.py).
 
     state0: the start (default: the backend's state at rest for the first inputs). checkpoint_steps
     (static): scan in jax.checkpoint segments of that many steps, for reverse mode through long
-    horizons (the values are the same). Returns (final state, outputs), every output stacked over
-    time ([N] or [N, 4]), logged at k dt. The MJX substeps default from params.sim.dt_s, which must
-    then be concrete (pass MJX(substeps=...) to roll out inside a transformation over dt).
+    horizons (the values are the same). after: the inputs of the instant after the last sample, to
+    which the last step goes (default: the last held), so a horizon rolled out in pieces equals one
+    rollout. Returns (final state, outputs), every output stacked over time ([N] or [N, 4]), logged at
+    k dt. The MJX substeps default from params.sim.dt_s, which must then be concrete (pass
+    MJX(substeps=...) to roll out inside a transformation over dt).
     """
-    return _rollout(backend.at_dt(params.sim.dt_s), params, inputs, state0, checkpoint_steps=checkpoint_steps)
+    return _rollout(backend.at_dt(params.sim.dt_s), params, inputs, state0, checkpoint_steps, after)
 
 
 def channels(backend: Backend, params: VehicleParams, inputs0: Inputs) -> dict[str, jax.ShapeDtypeStruct]:

@@ -71,10 +71,11 @@ def _input_step(inputs: Inputs, inputs_next: Inputs) -> Inputs:
     return jax.tree.map(jnp.subtract, inputs_next, inputs)
 
 
-def next_inputs(inputs: Inputs) -> Inputs:
+def next_inputs(inputs: Inputs, after: Inputs | None = None) -> Inputs:
     """The inputs of the following sample, u_k+1 for each k, of inputs with a leading time axis [N];
-    the last one held (u_N = u_N-1)."""
-    return jax.tree.map(lambda a: jnp.concatenate([a[1:], a[-1:]]), inputs)
+    u_N is `after` (one instant), or the last one held (u_N = u_N-1) when it is None."""
+    last = jax.tree.map(lambda a: a[-1:], inputs) if after is None else jax.tree.map(lambda a: a[None], after)
+    return jax.tree.map(lambda a, b: jnp.concatenate([a[1:], b]), inputs, last)
 
 
 def _advance_pose(pose, dyn1, h):
@@ -168,12 +169,12 @@ def _step_jvp(primals, tangents):
                    (state.pose, z0 + dz, h, outputs), (d_state.pose, d_z1, dh, d_outputs))
 
 
-def scan(body, state0, inputs, checkpoint_steps: int | None = None):
+def scan(body, state0, inputs, checkpoint_steps: int | None = None, after: Inputs | None = None):
     """jax.lax.scan of body(state, u_k, u_k+1) -> (state, outputs) over inputs with a leading time axis
-    [N] (u_k+1 from `next_inputs`); with checkpoint_steps, in segments of that many steps under
-    jax.checkpoint (`_segmented_scan`). The rollout of either backend (tdyn.backend.rollout) and of the
-    planar kernel (`rollout`)."""
-    pairs = (inputs, next_inputs(inputs))
+    [N] (u_k+1 from `next_inputs`, u_N = after or the last held); with checkpoint_steps, in segments of
+    that many steps under jax.checkpoint (`_segmented_scan`). The rollout of either backend
+    (tdyn.backend.rollout) and of the planar kernel (`rollout`)."""
+    pairs = (inputs, next_inputs(inputs, after))
     paired = lambda state, xs: body(state, *xs)
     if checkpoint_steps is None:
         return jax.lax.scan(paired, state0, pairs)

@@ -69,3 +69,22 @@ def test_the_provenance_gives_the_road_in_si_units():
     text = synth.model_text(backend.MJX(terrain=terrain.uneven(0.02, 3.0)).at_dt(0.005))
     assert "0.02 m amplitude, 3 m wavelength at 0 deg" in text and "0.01 m amplitude" in text
     assert "10 sub-steps" in text
+
+
+def test_the_chunked_3d_rollout_is_one_rollout(monkeypatch):
+    """synth.rollout_3d splits the horizon into chunks, each carrying the last one's state and stepping
+    its last sample towards the next chunk's first inputs: the samples are those of one rollout."""
+    import jax
+
+    from tdyn import scenario
+    from tdyn.params import stack
+
+    params = synth.truth_vehicle(VEHICLE, TRUTH, [("sim.dt_s", 0.01)])
+    u = scenario.straight(0.7, 0.01, 3.0, ramp_s=0.5)
+    model = backend.MJX(terrain=terrain.uneven(0.02, 3.0)).at_dt(0.01)
+    _, whole = backend.rollout(model, params, u)
+    monkeypatch.setattr(synth, "CHUNK_S", 0.2)
+    P, U = stack([params]), jax.tree.map(lambda a: np.asarray(a)[None], u)
+    parts = synth.rollout_3d(model, P, U, 0.01, progress=False)
+    for key in synth.KEPT:
+        np.testing.assert_allclose(parts[key][0], np.asarray(whole[key]), rtol=1e-9, atol=1e-6 * np.abs(whole[key]).max())
