@@ -178,28 +178,30 @@ def cover(res: dict) -> dict:
     sensor term (gain, delay) the same; the offsets and drifts inside; the adequacy warnings,
     the fit times [s] and the worst run's residual RMS [N m] (means over the fits)."""
     fits = list(res.values())
-    mean = lambda xs: float(np.mean(xs)) if xs else None
-    median = lambda xs: float(np.median(xs)) if xs else None
-    rows = {}
-    for name in fits[0]["parameters"]:
-        p = [f["parameters"][name] for f in fits]
-        rows[name] = {"inside": sum(bool(x["in95"]) for x in p), "truth": p[0]["truth"],
-                      "estimate": mean([x["estimate"] for x in p]), "error_rel": mean([x["error_rel"] for x in p]),
-                      "z": median([(x["estimate"] - x["truth"]) / x["stderr"] for x in p if x["stderr"]]),
-                      "stderr": median([x["stderr"] for x in p if x["stderr"]]), "at_bound": sum(bool(x["at_bound"]) for x in p)}
-    for name in ("gain", "delay"):
-        s = [f["sensor"][name] for f in fits]
-        rows[name] = {"inside": sum(bool(x["truth_in_ci95"]) for x in s), "truth": s[0]["truth"],
-                      "estimate": mean([x["estimate"] for x in s]),
-                      "error_rel": mean([x["estimate"] / x["truth"] - 1 for x in s]),
-                      "z": median([(x["estimate"] - x["truth"]) / x["stderr"] for x in s if x["stderr"]]),
-                      "stderr": median([x["stderr"] for x in s if x["stderr"]]), "at_bound": 0}
+    rows = {name: _row([f["parameters"][name] for f in fits], "in95") for name in fits[0]["parameters"]}
+    rows.update({name: _row([f["sensor"][name] for f in fits], "truth_in_ci95") for name in ("gain", "delay")})
     terms = [v["truth_in_ci95"] for f in fits for n, v in f["sensor"].items() if n.startswith(("offset", "drift"))]
     walls = [f["wall_s"] for f in fits]
     return {"n": len(fits), "rows": rows, "offsets_drifts_inside": [sum(map(bool, terms)), len(terms)],
-            "warnings": sum(f["warning"] is not None for f in fits), "wall_s": [min(walls), mean(walls), max(walls)],
-            "iterations": mean([f["iterations"] for f in fits]),
-            "worst_rms_Nm": mean([max(f["residual_rms_Nm"].values()) for f in fits])}
+            "warnings": sum(f["warning"] is not None for f in fits), "wall_s": [min(walls), _mean(walls), max(walls)],
+            "iterations": _mean([f["iterations"] for f in fits]),
+            "worst_rms_Nm": _mean([max(f["residual_rms_Nm"].values()) for f in fits])}
+
+
+def _mean(xs):
+    return float(np.mean(xs)) if xs else None
+
+
+def _row(entries: list, inside_key: str) -> dict:
+    """cover's row of one parameter or sensor term from its entries over the fits (summarise's
+    parameters or sensor entries; inside_key names the truth-in-95 % flag)."""
+    se = [x for x in entries if x["stderr"]]
+    return {"inside": sum(bool(x[inside_key]) for x in entries), "truth": entries[0]["truth"],
+            "estimate": _mean([x["estimate"] for x in entries]),
+            "error_rel": _mean([x["estimate"] / x["truth"] - 1 for x in entries]),
+            "z": float(np.median([(x["estimate"] - x["truth"]) / x["stderr"] for x in se])) if se else None,
+            "stderr": float(np.median([x["stderr"] for x in se])) if se else None,
+            "at_bound": sum(bool(x.get("at_bound")) for x in entries)}
 
 
 def show_cover(c: dict, meta: dict) -> None:
@@ -247,7 +249,7 @@ def main() -> None:
     else:
         from tdyn.mjx import terrain
 
-        road = terrain.uneven(args.road_amplitude_m, args.road_wavelength_m)
+        road = terrain.uneven(args.road_amplitude_m, args.road_wavelength_m) if args.road_amplitude_m > 0 else None
         seeds(args.out, args.seeds, backend.by_name("mjx", terrain=road), "mjx")
 
 
