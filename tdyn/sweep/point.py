@@ -86,14 +86,14 @@ def values(plan: Plan, base: VehicleParams, template, x, four_ws):
     first = jax.tree.map(lambda prof, amp: prof[0] * amp, template, u)
     state0, step = plan.backend.stepper(p, first)
 
-    def body(carry, units):
+    def body(carry, unit, unit_next):
         state, _ = carry
-        state, out = step(state, *(jax.tree.map(jnp.multiply, unit, u) for unit in units))
+        state, out = step(state, *(jax.tree.map(jnp.multiply, v, u) for v in (unit, unit_next)))
         return (state, out), (out["ref_x_m"], out["ref_y_m"])
 
     shapes = jax.eval_shape(lambda: step(state0, first, first)[1])
     zeros = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
-    (_, last), (ref_x, ref_y) = jax.lax.scan(body, (state0, zeros), (template, simulate.next_inputs(template)))
+    (_, last), (ref_x, ref_y) = simulate.scan(body, (state0, zeros), template)
     out = _derived(last)
     if plan.kind == "straight":
         out["lateral_deviation_m"], out["path_m"] = simulate.path_deviation(ref_x, ref_y, plan.distance_m)
