@@ -2,6 +2,7 @@
 
     python benchmarks/rollout.py [--quick] [--batch 1,64,1024] [--duration-s 10] [--dt-s 0.002]
                                  [--dtype float32|float64|both] [--devices 1,2] [--drive speed,hydrostatic]
+                                 [--no-diffrax]
 
 What is measured, on the reference vehicle (data/ewh35/vehicle.toml), once for each drive source of
 --drive (default: the prescribed-speed drive of the core model and the hydrostatic drive),
@@ -29,8 +30,18 @@ over 2 s and then hold:
   equivalent throughput is N / wall time (the steps of dt that tdyn takes over the same horizon),
   wall time again the fastest of the calls that fit in about 2 s. SciPy always runs in float64, on
   one device.
+- diffrax (what a JAX user would otherwise pick; skipped with --no-diffrax or when diffrax is not
+  installed, `pip install -e ".[bench]"`): `diffrax.diffeqsolve` with the implicit `Kvaerno3()` and
+  `PIDController(rtol=1e-6, atol=1e-8)` (SciPy's tolerances), t0 = 0, t1 = N dt, dt0 = dt,
+  SaveAt(t1=True), max_steps 100000, on the same flattened [pose, dyn] and tdyn.derivative rates as
+  SciPy, the inputs at t the same smoothstep ramp (in jnp, so that it traces). At every batch of the
+  tdyn rows the solve is vmapped over the same parameters (the cog_x sweep, sharded the same way; at
+  batch 1 the unswept vehicle) and jitted; first call and best later call are timed as for tdyn, in
+  the worker's dtype (a float32 failure is reported, not raised). Its equivalent throughput is batch *
+  N / run time, as for SciPy; the report gives tdyn's throughput over diffrax's at the same batch
+  (= diffrax run time / tdyn run time) and checks tdyn >= 10x diffrax at batch 1024.
 - Agreement: the front-axle torque at the end of the horizon, evaluated by `tdyn.derivative` at each
-  integrator's final state with the same inputs, SciPy against tdyn at batch 1.
+  integrator's final state with the same inputs, SciPy against tdyn and diffrax at batch 1.
 
 Each (dtype, device count) runs in its own subprocess (this script with --worker): float64 needs
 jax_enable_x64 set before any array exists, float32 needs it off, and the device count is fixed when
@@ -61,6 +72,11 @@ from scipy.integrate import solve_ivp
 import tdyn
 from machine import cpu_name, git_revision, shown
 
+try:
+    import diffrax
+except ImportError:  # an optional peer: the [bench] extra
+    diffrax = None
+
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = ROOT / "data" / "ewh35" / "vehicle.toml"
 CARRIER_SPEED_RAD_S = 3.0
@@ -69,6 +85,8 @@ COG_X_SPREAD = (0.3, 0.7)  # of the wheelbase
 RTOL, ATOL = 1e-6, 1e-8
 RUN_BUDGET_S = 2.0
 TARGET_BATCH, TARGET_STEPS_PER_S = 1024, 1e6  # on the 2-core CPU (docs/model.md section 5)
+TARGET_VS_DIFFRAX = 10.0  # tdyn's throughput over diffrax's at TARGET_BATCH
+DIFFRAX_MAX_STEPS = 100_000
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -82,6 +100,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--vehicle", type=Path, default=VEHICLE)
     ap.add_argument("--drive", default="speed,hydrostatic",
                     help="comma-separated drive sources, one set of rows each (default speed,hydrostatic)")
+    ap.add_argument("--no-diffrax", action="store_true", help="skip the diffrax peer")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.batch is None:
@@ -126,6 +145,12 @@ def ramp_at(t: float) -> float:
     return float(tdyn.scenario.smoothstep(t / RAMP_S))
 
 
+def ramp_traced(t):
+    """ramp_at in jnp, for a traced t (smoothstep's np.clip cannot take a tracer)."""
+    x = jnp.clip(t / RAMP_S, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
 def straight_inputs(dt: float):
     """r -> the straight protocol's Inputs at ramp fraction r (jit-compatible in r): each command
     moves from its value at rest (ramp_s = RAMP_S, t = 0) to its held value (ramp_s = 0)."""
@@ -135,9 +160,10 @@ def straight_inputs(dt: float):
 
 
 def check_inputs(inputs, inputs_of, dt: float) -> None:
-    """Refuse to run if inputs_of(ramp_at(k dt)) is not the scenario array's sample k."""
-    t = np.arange(inputs.grade_rad.shape[0]) * dt
-    rebuilt = jax.vmap(inputs_of)(jnp.asarray(tdyn.scenario.smoothstep(t / RAMP_S)))
+    """Refuse to run if inputs_of(ramp_traced(k dt)) is not the scenario array's sample k (which
+    checks ramp_traced against the scenario's own smoothstep too)."""
+    t = jnp.arange(inputs.grade_rad.shape[0]) * dt
+    rebuilt = jax.vmap(lambda tk: inputs_of(ramp_traced(tk)))(t)
     for a, b in zip(jax.tree.leaves(inputs), jax.tree.leaves(rebuilt), strict=True):
         if not np.allclose(a, b, rtol=1e-5, atol=1e-6):
             raise RuntimeError("the straight protocol is no longer one smoothstep ramp: update straight_inputs")
@@ -180,13 +206,24 @@ def time_rollout(params, state0, inputs, batch: int, end_inputs) -> dict:
     return row
 
 
-def time_scipy(params, state0, inputs_of, t_end: float) -> dict:
-    """solve_ivp BDF on [pose, dyn] with the jitted tdyn derivative and its forward-mode Jacobian."""
+def flat_rhs(state0, inputs_of):
+    """(y0, unravel, rhs): state0 flattened to [pose, dyn] by ravel_pytree and rhs(params, y, r), the
+    flattened tdyn.derivative rates under the inputs at ramp fraction r."""
     y0, unravel = ravel_pytree(state0)
 
-    def rhs(y, r):
+    def rhs(params, y, r):
         pose_rate, rates, _ = tdyn.derivative(params, unravel(y), inputs_of(r))
         return ravel_pytree(tdyn.State(pose=pose_rate, dyn=rates))[0]
+
+    return y0, unravel, rhs
+
+
+def time_scipy(params, state0, inputs_of, t_end: float) -> dict:
+    """solve_ivp BDF on [pose, dyn] with the jitted tdyn derivative and its forward-mode Jacobian."""
+    y0, unravel, rhs_of = flat_rhs(state0, inputs_of)
+
+    def rhs(y, r):
+        return rhs_of(params, y, r)
 
     rhs_jit, jac_jit = jax.jit(rhs), jax.jit(jax.jacfwd(rhs))
 
@@ -206,6 +243,58 @@ def time_scipy(params, state0, inputs_of, t_end: float) -> dict:
     return {"wall_s": wall_s, "runs": runs, "nfev": int(sol.nfev), "njev": int(sol.njev), "nlu": int(sol.nlu),
             "steps": len(sol.t) - 1, "n_states": int(y0.size),
             "front_axle_torque_end_Nm": front_axle_torque(params, final, inputs_of(ramp_at(t_end)))}
+
+
+def diffrax_solve(state0, inputs_of, t_end: float, dt: float):
+    """(unravel, solve): solve(params with a leading batch axis) -> (final flat states [batch, n],
+    accepted steps [batch]), Kvaerno3 with a PID controller at RTOL, ATOL, vmapped and jitted."""
+    y0, unravel, rhs = flat_rhs(state0, inputs_of)
+    term = diffrax.ODETerm(lambda t, y, params: rhs(params, y, ramp_traced(t)))
+    controller = diffrax.PIDController(rtol=RTOL, atol=ATOL)
+
+    def solve_one(params):
+        sol = diffrax.diffeqsolve(term, diffrax.Kvaerno3(), 0.0, t_end, dt, y0, args=params,
+                                  saveat=diffrax.SaveAt(t1=True), stepsize_controller=controller,
+                                  max_steps=DIFFRAX_MAX_STEPS)
+        return sol.ys[-1], sol.stats["num_accepted_steps"]
+
+    return unravel, jax.jit(jax.vmap(solve_one))
+
+
+def time_diffrax(params, state0, inputs_of, batch: int, n: int, dt: float) -> dict:
+    """First-call and best later-call times of the diffrax solve at one batch size (the cog_x sweep;
+    at batch 1 the unswept vehicle), and at batch 1 the front-axle torque of the final state."""
+    unravel, solve = diffrax_solve(state0, inputs_of, n * dt, dt)
+    batched = cog_sweep(params, batch) if batch > 1 else jax.tree.map(lambda a: jnp.asarray(a)[None], params)
+    first_s, (final, accepted) = timed(lambda: solve(batched))
+    run_s, runs, _ = best_of(lambda: solve(batched))
+    row = {"batch": batch, "first_s": first_s, "run_s": run_s, "runs": runs,
+           "accepted_steps": float(jnp.mean(accepted)), "steps_per_s": batch * n / run_s}
+    if batch == 1:
+        row["front_axle_torque_end_Nm"] = front_axle_torque(params, unravel(final[0]), inputs_of(ramp_at(n * dt)))
+    return row
+
+
+def error_text(exc: Exception) -> str:
+    """The line that says why a solve failed: equinox's runtime error (diffrax's message) when it is
+    inside the XLA callback traceback, else the exception's first line."""
+    lines = str(exc).strip().splitlines() or [""]
+    why = next((line for line in lines if "EquinoxRuntimeError:" in line), None)
+    return why.split("EquinoxRuntimeError:", 1)[1].strip() if why else f"{type(exc).__name__}: {lines[0]}"
+
+
+def diffrax_rows(args, params, state0, inputs_of, batches: list[int], n: int, dt: float) -> list[dict]:
+    """time_diffrax at every batch; in float32 a failure ends the rows with its error text."""
+    rows = []
+    for batch in batches:
+        try:
+            rows.append(time_diffrax(params, state0, inputs_of, batch, n, dt))
+        except Exception as exc:  # a float32 failure is a result, not a crash
+            if args.dtype != "float32":
+                raise
+            rows.append({"batch": batch, "error": error_text(exc)})
+            break
+    return rows
 
 
 def measure(args) -> dict:
@@ -233,6 +322,12 @@ def measure(args) -> dict:
     }
     if args.dtype == "float64" and devices == 1:
         out["scipy"] = time_scipy(params, state0, inputs_of, n * dt)
+    if args.no_diffrax or diffrax is None:
+        out["diffrax_skipped"] = "skipped (--no-diffrax)" if args.no_diffrax else \
+            'not installed (pip install -e ".[bench]")'
+    else:
+        out["diffrax_version"] = diffrax.__version__
+        out["diffrax"] = diffrax_rows(args, params, state0, inputs_of, batches, n, dt)
     return out
 
 
@@ -246,6 +341,8 @@ def run_worker(args, dtype: str, devices: int, drive: str) -> dict:
            "--drive", drive]
     if args.dt_s is not None:
         cmd += ["--dt-s", repr(args.dt_s)]
+    if args.no_diffrax:
+        cmd.append("--no-diffrax")
     env = dict(os.environ)
     env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}".strip()
     done = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, check=True, env=env)
@@ -264,7 +361,8 @@ def header(args, first: dict) -> list[str]:
         f"- date: {datetime.datetime.now().astimezone().isoformat(timespec='seconds')}; tdyn {git_revision()}",
         f"- machine: {platform.platform()}; {cpu_name()}; {os.cpu_count()} CPUs",
         f"- software: Python {platform.python_version()}, jax {first['jax']} ({first['device_kind']} backend), "
-        f"numpy {np.__version__}, scipy {scipy.__version__}",
+        f"numpy {np.__version__}, scipy {scipy.__version__}"
+        + (f", diffrax {first['diffrax_version']}" if "diffrax_version" in first else ""),
         f"- scenario: straight (carrier_speed_rad_s={CARRIER_SPEED_RAD_S:g}, ramp_s={RAMP_S:g}), {t_end:g} s at "
         f"dt {dt * 1e3:g} ms = {n} steps, from rest; vehicle {shown(args.vehicle)}, {first['drive']} drive, "
         f"{first['n_dyn']} integrated states",
@@ -310,6 +408,45 @@ def scipy_tables(results: list[dict], sp: dict, scipy_rate: float, t_end: float)
     return lines
 
 
+def diffrax_tables(results: list[dict], sp: dict | None, t_end: float) -> list[str]:
+    """The diffrax rows beside the same worker's tdyn rows, its end torque against SciPy's and tdyn's,
+    and the target tdyn >= TARGET_VS_DIFFRAX x diffrax at TARGET_BATCH."""
+    lines = [
+        f"diffrax Kvaerno3 (PID, rtol {RTOL:g}, atol {ATOL:g}) on the same rates, vmapped:",
+        "",
+        "| dtype | CPU devices | batch | first call [s] (compile + run) | run [s] (best of n) | steps taken (mean) "
+        "| scenario-steps/s | tdyn / diffrax (steps/s) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    ends, targets = [], []
+    for res in results:
+        tdyn_rate = {row["batch"]: row["steps_per_s"] for row in res["rollouts"]}
+        tdyn_end = {row["batch"]: row.get("front_axle_torque_end_Nm") for row in res["rollouts"]}
+        for row in res["diffrax"]:
+            if "error" in row:
+                lines.append(f"| {res['dtype']} | {res['devices']} | {row['batch']} | failed: {row['error']} "
+                             "| | | | |")
+                continue
+            ratio = tdyn_rate[row["batch"]] / row["steps_per_s"]
+            lines.append(f"| {res['dtype']} | {res['devices']} | {row['batch']} | {row['first_s']:.2f} "
+                         f"| {row['run_s']:.3f} ({row['runs']}) | {row['accepted_steps']:.0f} "
+                         f"| {row['steps_per_s']:.3g} | {ratio:.1f}x |")
+            if "front_axle_torque_end_Nm" in row:
+                T = row["front_axle_torque_end_Nm"]
+                vs_sp = f"{rel(T, sp['front_axle_torque_end_Nm']):.2e}" if sp else "-"
+                ends.append(f"| diffrax {res['dtype']}, batch 1 | {T:.4f} | {vs_sp} "
+                            f"| {rel(T, tdyn_end[1]):.2e} |")
+            if row["batch"] == TARGET_BATCH:
+                verdict = "met" if ratio >= TARGET_VS_DIFFRAX else "not met"
+                targets.append(f"- {res['dtype']}, {res['devices']} CPU device(s): {ratio:.1f}x ({verdict})")
+    if ends:
+        lines += ["", f"| front-axle torque at t = {t_end:g} s | [N m] | rel. diff vs SciPy "
+                  "| rel. diff vs tdyn (same dtype) |", "|---|---:|---:|---:|", *ends]
+    if targets:
+        lines += ["", f"Target tdyn >= {TARGET_VS_DIFFRAX:g}x diffrax at batch {TARGET_BATCH}:", *targets]
+    return lines
+
+
 def target_lines(results: list[dict]) -> list[str]:
     lines = []
     for res in results:
@@ -323,7 +460,7 @@ def target_lines(results: list[dict]) -> list[str]:
 
 
 def report(args, results: list[dict]) -> str:
-    """One section per drive source: throughput, SciPy, agreement, target."""
+    """One section per drive source: throughput, SciPy, agreement, diffrax, target."""
     parts = []
     for drive in dict.fromkeys(res["drive"] for res in results):
         rs = [res for res in results if res["drive"] == drive]
@@ -332,6 +469,11 @@ def report(args, results: list[dict]) -> str:
         sections = [[f"## {drive} drive"], header(args, rs[0]), throughput_table(rs, scipy_rate)]
         if sp:
             sections.append(scipy_tables(rs, sp, scipy_rate, rs[0]["t_end_s"]))
+        peers = [res for res in rs if "diffrax" in res]
+        if peers:
+            sections.append(diffrax_tables(peers, sp, rs[0]["t_end_s"]))
+        else:
+            sections.append([f"diffrax peer: {rs[0]['diffrax_skipped']}"])
         sections.append(target_lines(rs))
         parts.append("\n\n".join("\n".join(s) for s in sections if s))
     return "\n\n".join(parts)

@@ -21,7 +21,7 @@ bandwidth is still shared). The label says so.
 
 | name | script and arguments (--quick) | what it compares |
 |---|---|---|
-| rollout | rollout.py (--quick) | scenario-steps/s at batch 1/64/1024 against SciPy solve_ivp BDF |
+| rollout | rollout.py (--quick) | scenario-steps/s at batch 1/64/1024 against SciPy solve_ivp BDF and diffrax Kvaerno3 |
 | fit | fit.py --no-jacobian (--quick) | the calibration against scipy and mujoco least_squares, same cost |
 | jacobian | fit.py --no-fit --reverse-timeout-s 120 (--quick) | one Jacobian: forward mode, finite differences, reverse |
 | sweep | sweep.py (--quick) | steady and rollout sweep throughput, memory flat as the grid grows |
