@@ -208,11 +208,18 @@ def _shard(arrays: Arrays, devices) -> Arrays:
                   *(jax.device_put(a, second) for a in (arrays.cond_value, arrays.cond_active, arrays.data, arrays.mask)))
 
 
-def _model(static: Static, theta, arrays: Arrays):
-    """Model channels [C, R, N] for physical parameters theta [P]."""
+def _params(static: Static, theta, arrays: Arrays) -> VehicleParams:
+    """The batch's vehicle parameters [R] for physical parameters theta [P]: each free field theta_i,
+    or the run's own value where its condition sets the field."""
     p = arrays.params
     for i, f in enumerate(static.free):
         p = set_field(p, f.name, jnp.where(arrays.cond_active[i] > 0, arrays.cond_value[i], theta[i]))
+    return p
+
+
+def _model(static: Static, theta, arrays: Arrays):
+    """Model channels [C, R, N] for physical parameters theta [P]."""
+    p = _params(static, theta, arrays)
     if static.steady:
         _, out = jax.vmap(steady.steady_state)(p, arrays.inputs)
         return jnp.stack([out[c] for c in static.targets])[..., None]
@@ -222,6 +229,17 @@ def _model(static: Static, theta, arrays: Arrays):
         return jnp.stack([out[c] for c in static.targets])
 
     return jnp.swapaxes(jax.vmap(one)(p, arrays.inputs), 0, 1)
+
+
+def _model_tangents(static: Static, u, arrays: Arrays):
+    """(model channels y [C, R, N], dy/du [C, R, N, P]) at optimiser variables u [P]: time series by
+    forward sensitivities through the rollouts (tdyn.backend.tangent_rollouts), steady runs by jacfwd."""
+    model = lambda uu: _model(static, prm.to_theta(static.free, uu), arrays)
+    if static.steady:
+        dy, y = jax.jacfwd(lambda uu: (lambda m: (m, m))(model(uu)), has_aux=True)(u)
+        return y, dy
+    params_of = lambda uu: _params(static, prm.to_theta(static.free, uu), arrays)
+    return tdyn_backend.tangent_rollouts(static.backend, params_of, u, arrays.inputs, static.targets)
 
 
 def _huber(e, delta):
@@ -239,7 +257,7 @@ def _evaluate(static: Static, x, arrays: Arrays, with_jacobian: bool = True):
     o, d, g, tau = sen.split(static.sensor, x[P:], R, static.n_entries)
     model = lambda uu: _model(static, prm.to_theta(static.free, uu), arrays)
     if with_jacobian:
-        dy, y = jax.jacfwd(lambda uu: (lambda m: (m, m))(model(uu)), has_aux=True)(u)
+        y, dy = _model_tangents(static, u, arrays)
     else:
         y = model(u)
     front = jnp.asarray([t == "front_axle_torque_Nm" for t in static.targets], x.dtype)[:, None, None]
@@ -277,6 +295,8 @@ def jacobian(static: Static, x, arrays: Arrays):
 
 @functools.partial(jax.jit, static_argnums=(0, 3))
 def _evaluate_many(static: Static, X, arrays: Arrays, with_jacobian: bool):
+    if X.shape[0] == 1:  # one start: no vmap, whose batching of the rollouts' scan costs seconds of tracing
+        return jax.tree.map(lambda a: a[None], _evaluate(static, X[0], arrays, with_jacobian))
     return jax.vmap(lambda x: _evaluate(static, x, arrays, with_jacobian))(X)
 
 

@@ -14,7 +14,9 @@ or in a sweep's Plan) with
 - `at_dt(dt_s)`: the backend with its defaults that follow the time step filled in (MJX substeps).
 
 `rollout(backend, params, inputs, state0=None)` scans the stepper over inputs [N] (jitted, one
-compile per backend kind and shape; parameter and terrain values are traced). Backends are pytrees
+compile per backend kind and shape; parameter and terrain values are traced); `tangent_rollouts`
+rolls out a batch of runs with forward tangents along several parameter directions in one scan (the
+fit's Jacobian, docs/model.md section 6). Backends are pytrees
 too (the MJX terrain is a leaf), so a rollout can be vmapped over terrains. `by_name(name, **options)`
 builds one for an entry point; the 3D backend imports MuJoCo only when it is asked for.
 """
@@ -27,6 +29,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from tdyn import simulate
@@ -136,6 +139,41 @@ def rollout(backend: Backend, params: VehicleParams, inputs: Inputs, state0=None
     MJX(substeps=...) to roll out inside a transformation over dt).
     """
     return _rollout(backend.at_dt(params.sim.dt_s), params, inputs, state0, checkpoint_steps, after)
+
+
+def _along(f, primals: tuple, tangents: tuple):
+    """(f(*primals), the jvp of f along each of P stacked tangent directions, leading axis [P])."""
+    return jax.vmap(lambda *t: jax.jvp(f, primals, t), out_axes=(None, 0))(*tangents)
+
+
+def tangent_rollouts(backend: Backend, params_of, x, inputs: Inputs, names: tuple[str, ...]):
+    """Channels of a batch of R rollouts from rest and their derivatives in x, in one scan.
+
+    params_of: x [P] -> the runs' parameters (a batch of R runs: leading axis [R] on every leaf);
+    inputs [R, N]; names: output channels (one value per instant); backend: with its time-step
+    defaults set (`at_dt`). Returns (y [C, R, N], dy [C, R, N, P]): the channels of `rollout` for each
+    run and their derivatives in each x_j, the forward sensitivities z'_k+1 = (d step / d(z, p)) (z'_k,
+    p') carried beside the state. The values are jax.jacfwd's of the vmapped rollouts; carried by
+    hand, the scan's body is traced once, where jacfwd of vmap of a scan transforms it once per layer
+    (docs/model.md section 6). Traceable; jit it at the call site.
+    """
+    p, dp = _along(params_of, (x,), (jnp.eye(x.shape[0], dtype=x.dtype),))
+    u0 = jax.tree.map(lambda a: a[:, 0], inputs)
+    start = jax.vmap(lambda q, u: backend.stepper(q, u)[0])
+    s0, d_s0 = _along(lambda q: start(q, u0), (p,), (dp,))
+    by_time = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), inputs)
+
+    def advance(q, s, u, u_next):
+        s1, out = jax.vmap(lambda qq, ss, a, b: backend.stepper(qq, a)[1](ss, a, b))(q, s, u, u_next)
+        return s1, jnp.stack([out[c] for c in names])
+
+    def body(carry, u_pair):
+        s, d_s = carry
+        (s1, y), (d_s1, d_y) = _along(lambda q, ss: advance(q, ss, *u_pair), (p, s), (dp, d_s))
+        return (s1, d_s1), (y, d_y)
+
+    _, (y, dy) = jax.lax.scan(body, (s0, d_s0), (by_time, simulate.next_inputs(by_time)))
+    return jnp.transpose(y, (1, 2, 0)), jnp.transpose(dy, (2, 3, 0, 1))
 
 
 def channels(backend: Backend, params: VehicleParams, inputs0: Inputs) -> dict[str, jax.ShapeDtypeStruct]:
