@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 LB_LAGS = 20
 WHITE_P = 0.01
@@ -29,7 +29,9 @@ STRUCTURE_WARN = 0.1
 
 
 def ljung_box(e: np.ndarray, lags: int = LB_LAGS) -> tuple[float, float]:
-    """(Q, p) of the Ljung-Box test of e [n] over lags 1..lags."""
+    """(Q, p) of the Ljung-Box test of e [n] over lags 1..lags; p = P(chi2_lags > Q), the regularised
+    upper incomplete gamma function Q(lags / 2, Q / 2) (scipy.special, which imports in a quarter of
+    the time of scipy.stats)."""
     e = e - e.mean()
     n = e.size
     den = float(e @ e)
@@ -37,7 +39,7 @@ def ljung_box(e: np.ndarray, lags: int = LB_LAGS) -> tuple[float, float]:
         return 0.0, 1.0
     rho = np.array([float(e[:-k] @ e[k:]) / den for k in range(1, lags + 1)])
     q = float(n * (n + 2) * np.sum(rho * rho / (n - np.arange(1, lags + 1))))
-    return q, float(stats.chi2.sf(q, lags))
+    return q, float(special.gammaincc(0.5 * lags, 0.5 * q))
 
 
 def structure(e: np.ndarray, y: np.ndarray, t: np.ndarray) -> float:
@@ -86,8 +88,10 @@ def diagnose(tr: dict, sigma: float) -> dict:
 
 def spectrum_plot(out, tr: dict, sigma: float) -> None:
     """residual_spectrum.png: per run the residuals' power spectral density [N^2 m^2/Hz] (Welch: 8 s
-    Hann segments, half overlap), beside the level of white noise at sigma_Nm."""
-    from scipy import signal
+    Hann segments, half overlap, mean removed: matplotlib.mlab.psd, as matplotlib is loaded for the
+    plot anyway, where scipy.signal would add a second of imports), beside the level of white noise at
+    sigma_Nm."""
+    from matplotlib import mlab
 
     from tdyn.plots import save, subplots
 
@@ -98,7 +102,8 @@ def spectrum_plot(out, tr: dict, sigma: float) -> None:
         m = tr["mask"][0, j] > 0
         e = (tr["measured"][0, j] - tr["model"][0, j])[m]
         if e.size > 16:
-            f, p = signal.welch(e, fs=1.0 / dt, nperseg=min(e.size, int(8.0 / dt)))
+            n = min(e.size, int(8.0 / dt))
+            p, f = mlab.psd(e, NFFT=n, Fs=1.0 / dt, detrend="mean", noverlap=n // 2)
             ax.loglog(f[1:], p[1:], lw=0.8, label=str(label))
     ax.axhline(2.0 * sigma * sigma * dt, color="k", ls="--", lw=1.0, label=f"white noise at sigma = {sigma:g} N m")
     ax.set_xlabel("frequency [Hz]")

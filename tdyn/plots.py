@@ -26,9 +26,10 @@ def subplots(nrows: int = 1, ncols: int = 1, figsize=None, **kwargs):
 
 
 def save(fig, path: str | Path) -> None:
-    """Write fig as a PNG (120 dpi, tight), atomically."""
+    """Write fig as a PNG (120 dpi), atomically: cropped to its artists (bbox_inches="tight", which
+    draws the figure twice) unless a layout engine (layout="constrained") has fitted it already."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=120, bbox_inches=None if fig.get_layout_engine() else "tight")
     atomic_write_bytes(path, buf.getvalue())
 
 
