@@ -32,7 +32,8 @@ over 2 s and then hold:
   one device.
 - diffrax (what a JAX user would otherwise pick; skipped with --no-diffrax or when diffrax is not
   installed, `pip install -e ".[bench]"`): `diffrax.diffeqsolve` with the implicit `Kvaerno3()` and
-  `PIDController(rtol=1e-6, atol=1e-8)` (SciPy's tolerances), t0 = 0, t1 = N dt, dt0 = dt,
+  `PIDController` at SciPy's tolerances and at rtol 1e-3, atol 1e-6, whose error is about tdyn's
+  (float32: the loose pair only; DIFFRAX_TOLERANCES), t0 = 0, t1 = N dt, dt0 = dt,
   SaveAt(t1=True), max_steps 100000, on the same flattened [pose, dyn] and tdyn.derivative rates as
   SciPy, the inputs at t the same smoothstep ramp (in jnp, so that it traces). At every batch of the
   tdyn rows the solve is vmapped over the same parameters (the cog_x sweep, sharded the same way; at
@@ -83,6 +84,10 @@ CARRIER_SPEED_RAD_S = 3.0
 RAMP_S = 2.0
 COG_X_SPREAD = (0.3, 0.7)  # of the wheelbase
 RTOL, ATOL = 1e-6, 1e-8
+# diffrax's (rtol, atol): SciPy's, and a loose pair whose end-torque error is about tdyn's own at dt =
+# 2 ms (a few 1e-3 against SciPy BDF): the tolerance that matches tdyn's accuracy. float32 runs the
+# loose pair only (rtol 1e-6 is at float32's resolution: diffrax then takes ~70x the steps).
+DIFFRAX_TOLERANCES = {"float64": ((RTOL, ATOL), (1e-3, 1e-6)), "float32": ((1e-3, 1e-6),)}
 RUN_BUDGET_S = 2.0
 TARGET_BATCH, TARGET_STEPS_PER_S = 1024, 1e6  # on the 2-core CPU (docs/model.md section 5)
 TARGET_VS_DIFFRAX = 10.0  # tdyn's throughput over diffrax's at TARGET_BATCH
@@ -245,12 +250,12 @@ def time_scipy(params, state0, inputs_of, t_end: float) -> dict:
             "front_axle_torque_end_Nm": front_axle_torque(params, final, inputs_of(ramp_at(t_end)))}
 
 
-def diffrax_solve(state0, inputs_of, t_end: float, dt: float):
+def diffrax_solve(state0, inputs_of, t_end: float, dt: float, rtol: float, atol: float):
     """(unravel, solve): solve(params with a leading batch axis) -> (final flat states [batch, n],
-    accepted steps [batch]), Kvaerno3 with a PID controller at RTOL, ATOL, vmapped and jitted."""
+    accepted steps [batch]), Kvaerno3 with a PID controller at rtol, atol, vmapped and jitted."""
     y0, unravel, rhs = flat_rhs(state0, inputs_of)
     term = diffrax.ODETerm(lambda t, y, params: rhs(params, y, ramp_traced(t)))
-    controller = diffrax.PIDController(rtol=RTOL, atol=ATOL)
+    controller = diffrax.PIDController(rtol=rtol, atol=atol)
 
     def solve_one(params):
         sol = diffrax.diffeqsolve(term, diffrax.Kvaerno3(), 0.0, t_end, dt, y0, args=params,
@@ -261,14 +266,15 @@ def diffrax_solve(state0, inputs_of, t_end: float, dt: float):
     return unravel, jax.jit(jax.vmap(solve_one))
 
 
-def time_diffrax(params, state0, inputs_of, batch: int, n: int, dt: float) -> dict:
+def time_diffrax(params, state0, inputs_of, batch: int, n: int, dt: float, tol: tuple) -> dict:
     """First-call and best later-call times of the diffrax solve at one batch size (the cog_x sweep;
-    at batch 1 the unswept vehicle), and at batch 1 the front-axle torque of the final state."""
-    unravel, solve = diffrax_solve(state0, inputs_of, n * dt, dt)
+    at batch 1 the unswept vehicle) and tolerances tol = (rtol, atol), and at batch 1 the front-axle
+    torque of the final state."""
+    unravel, solve = diffrax_solve(state0, inputs_of, n * dt, dt, *tol)
     batched = cog_sweep(params, batch) if batch > 1 else jax.tree.map(lambda a: jnp.asarray(a)[None], params)
     first_s, (final, accepted) = timed(lambda: solve(batched))
     run_s, runs, _ = best_of(lambda: solve(batched))
-    row = {"batch": batch, "first_s": first_s, "run_s": run_s, "runs": runs,
+    row = {"batch": batch, "rtol": tol[0], "atol": tol[1], "first_s": first_s, "run_s": run_s, "runs": runs,
            "accepted_steps": float(jnp.mean(accepted)), "steps_per_s": batch * n / run_s}
     if batch == 1:
         row["front_axle_torque_end_Nm"] = front_axle_torque(params, unravel(final[0]), inputs_of(ramp_at(n * dt)))
@@ -284,16 +290,18 @@ def error_text(exc: Exception) -> str:
 
 
 def diffrax_rows(args, params, state0, inputs_of, batches: list[int], n: int, dt: float) -> list[dict]:
-    """time_diffrax at every batch; in float32 a failure ends the rows with its error text."""
+    """time_diffrax at every batch and tolerance pair of the dtype (DIFFRAX_TOLERANCES); in float32
+    a failure ends that pair's rows with its error text."""
     rows = []
-    for batch in batches:
-        try:
-            rows.append(time_diffrax(params, state0, inputs_of, batch, n, dt))
-        except Exception as exc:  # a float32 failure is a result, not a crash
-            if args.dtype != "float32":
-                raise
-            rows.append({"batch": batch, "error": error_text(exc)})
-            break
+    for tol in DIFFRAX_TOLERANCES[args.dtype]:
+        for batch in batches:
+            try:
+                rows.append(time_diffrax(params, state0, inputs_of, batch, n, dt, tol))
+            except Exception as exc:  # a float32 failure is a result, not a crash
+                if args.dtype != "float32":
+                    raise
+                rows.append({"batch": batch, "rtol": tol[0], "atol": tol[1], "error": error_text(exc)})
+                break
     return rows
 
 
@@ -412,33 +420,35 @@ def diffrax_tables(results: list[dict], sp: dict | None, t_end: float) -> list[s
     """The diffrax rows beside the same worker's tdyn rows, its end torque against SciPy's and tdyn's,
     and the target tdyn >= TARGET_VS_DIFFRAX x diffrax at TARGET_BATCH."""
     lines = [
-        f"diffrax Kvaerno3 (PID, rtol {RTOL:g}, atol {ATOL:g}) on the same rates, vmapped:",
+        "diffrax Kvaerno3 (PID controller) on the same rates, vmapped:",
         "",
-        "| dtype | CPU devices | batch | first call [s] (compile + run) | run [s] (best of n) | steps taken (mean) "
-        "| scenario-steps/s | tdyn / diffrax (steps/s) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| dtype | devices | rtol, atol | batch | first call [s] (compile + run) | run [s] (best of n) "
+        "| steps taken (mean) | scenario-steps/s | tdyn / diffrax (steps/s) |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
     ends, targets = [], []
     for res in results:
         tdyn_rate = {row["batch"]: row["steps_per_s"] for row in res["rollouts"]}
         tdyn_end = {row["batch"]: row.get("front_axle_torque_end_Nm") for row in res["rollouts"]}
         for row in res["diffrax"]:
+            tol = f"{row['rtol']:g}, {row['atol']:g}"
             if "error" in row:
-                lines.append(f"| {res['dtype']} | {res['devices']} | {row['batch']} | failed: {row['error']} "
+                lines.append(f"| {res['dtype']} | {res['devices']} | {tol} | {row['batch']} | failed: {row['error']} "
                              "| | | | |")
                 continue
             ratio = tdyn_rate[row["batch"]] / row["steps_per_s"]
-            lines.append(f"| {res['dtype']} | {res['devices']} | {row['batch']} | {row['first_s']:.2f} "
+            lines.append(f"| {res['dtype']} | {res['devices']} | {tol} | {row['batch']} | {row['first_s']:.2f} "
                          f"| {row['run_s']:.3f} ({row['runs']}) | {row['accepted_steps']:.0f} "
                          f"| {row['steps_per_s']:.3g} | {ratio:.1f}x |")
             if "front_axle_torque_end_Nm" in row:
                 T = row["front_axle_torque_end_Nm"]
                 vs_sp = f"{rel(T, sp['front_axle_torque_end_Nm']):.2e}" if sp else "-"
-                ends.append(f"| diffrax {res['dtype']}, batch 1 | {T:.4f} | {vs_sp} "
+                ends.append(f"| diffrax {res['dtype']} ({tol}), batch 1 | {T:.4f} | {vs_sp} "
                             f"| {rel(T, tdyn_end[1]):.2e} |")
             if row["batch"] == TARGET_BATCH:
                 verdict = "met" if ratio >= TARGET_VS_DIFFRAX else "not met"
-                targets.append(f"- {res['dtype']}, {res['devices']} CPU device(s): {ratio:.1f}x ({verdict})")
+                targets.append(f"- {res['dtype']}, {res['devices']} device(s), rtol, atol {tol}: {ratio:.1f}x "
+                               f"({verdict})")
     if ends:
         lines += ["", f"| front-axle torque at t = {t_end:g} s | [N m] | rel. diff vs SciPy "
                   "| rel. diff vs tdyn (same dtype) |", "|---|---:|---:|---:|", *ends]

@@ -1,7 +1,7 @@
 """Design-sweep throughput (docs/model.md section 5, issue 7): steady and rollout sweeps through `tdyn.sweep.run`.
 
     python benchmarks/sweep.py [--points 10000] [--rollout-points 250,1000] [--duration-s 10]
-                               [--drive speed,hydrostatic] [--devices N] [--json PATH] [--quick]
+                               [--drive speed,hydrostatic] [--devices N] [--chunk N] [--json PATH] [--quick]
 
 What is measured, on the reference vehicle (data/ewh35/vehicle.toml) with the drive of --drive:
 
@@ -13,8 +13,9 @@ What is measured, on the reference vehicle (data/ewh35/vehicle.toml) with the dr
 - rollout: straight rollouts from rest of --duration-s (at the file's dt, 2 ms: 5000 steps for 10 s)
   over body.cog_x_m x body.cog_y_m, at each size of --rollout-points, each in a fresh process, with
   the peak resident memory of that process (ru_maxrss): memory stays flat as the grid grows because
-  the points run in chunks of a fixed size (256) and a rollout keeps only its last outputs and the
-  reference point's path. Throughput in scenarios/s and scenario-steps/s.
+  the points run in chunks of a fixed size (256, or --chunk) and a rollout keeps only its last
+  outputs and the reference point's path. Run twice in the process, as the steady sweep: throughput
+  in scenarios/s and scenario-steps/s, with the compile and without.
 - SciPy peer of the steady sweep: what a user would otherwise write, a Python loop of
   `scipy.optimize.root(f, z0, jac=J, method="hybr", tol=1e-12)` over --scipy-points points spread
   evenly through the same grid, f the same rates of the integrated states (`tdyn.steady.problem`)
@@ -60,6 +61,9 @@ def parse_args(argv=None):
     ap.add_argument("--rollout-drive", default="speed", help="drive source of the rollout sweeps (default speed)")
     ap.add_argument("--devices", type=int, default=None, help="host CPU devices (default: the CPU count)")
     ap.add_argument("--grad", action="store_true", help="steady sweep with sensitivities as well")
+    ap.add_argument("--chunk", type=int, default=None,
+                    help="points per device per compiled call (default: tdyn.sweep's, 2048 steady, 256 rollout; "
+                         "a GPU wants 10^4-10^5)")
     ap.add_argument("--scipy-points", type=int, default=200,
                     help="points of the steady grid solved by scipy.optimize.root as the peer (default 200; 0: none)")
     ap.add_argument("--quick", action="store_true", help="smoke run: 1000 steady points, rollouts 64,128 x 2 s")
@@ -102,9 +106,9 @@ def worker(args) -> dict:
     if args.worker == "steady":
         axes = steady_axes(sweep, args.n)
         t0 = time.perf_counter()
-        first = sweep.run(params, axes, True, grad=args.grad)
+        first = sweep.run(params, axes, True, grad=args.grad, chunk=args.chunk)
         t1 = time.perf_counter()
-        second = sweep.run(params, axes, True, grad=args.grad)
+        second = sweep.run(params, axes, True, grad=args.grad, chunk=args.chunk)
         t2 = time.perf_counter()
         assert sweep.table_csv(first) == sweep.table_csv(second)
         n = first.n
@@ -118,12 +122,16 @@ def worker(args) -> dict:
     else:
         axes = rollout_axes(sweep, args.n)
         t0 = time.perf_counter()
-        res = sweep.run(params, axes, False, duration_s=args.duration_s)
-        wall = time.perf_counter() - t0
+        res = sweep.run(params, axes, False, duration_s=args.duration_s, chunk=args.chunk)
+        t1 = time.perf_counter()
+        sweep.run(params, axes, False, duration_s=args.duration_s, chunk=args.chunk)
+        t2 = time.perf_counter()
         steps = int(round(args.duration_s / float(params.sim.dt_s)))
         row.update(kind=f"rollout {args.duration_s:g} s", points=res.n, chunk=res.chunk, steps=steps,
-                   wall_with_compile_s=wall, points_per_s_with_compile=res.n / wall,
-                   scenario_steps_per_s_with_compile=res.n * steps / wall)
+                   wall_with_compile_s=t1 - t0, wall_run_s=t2 - t1, points_per_s=res.n / (t2 - t1),
+                   points_per_s_with_compile=res.n / (t1 - t0),
+                   scenario_steps_per_s=res.n * steps / (t2 - t1),
+                   scenario_steps_per_s_with_compile=res.n * steps / (t1 - t0))
     row["peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return row
 
@@ -188,6 +196,7 @@ def spawn(args, kind, n, drive) -> dict:
         env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}").strip()
     cmd = [sys.executable, __file__, "--worker", kind, "--n", str(n), "--one-drive", drive,
            "--duration-s", str(args.duration_s), "--scipy-points", str(args.scipy_points)] + (["--grad"] if args.grad else [])
+    cmd += ["--chunk", str(args.chunk)] if args.chunk else []
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         raise SystemExit(f"worker {kind} {n} {drive} failed:\n{done.stderr[-3000:]}")
@@ -235,8 +244,9 @@ def main(argv=None) -> int:
                   f"{sp['max_rel_diff_front']:.1e} relative", end="")
     for r in rows:
         if "scenario_steps_per_s_with_compile" in r:
-            print(f"\nrollout {r['points']} x {r['steps']} steps: {r['scenario_steps_per_s_with_compile']:.3g} "
-                  f"scenario-steps/s incl. compile, peak RSS {r['peak_rss_MiB']:.0f} MiB", end="")
+            print(f"\nrollout {r['points']} x {r['steps']} steps: {r['scenario_steps_per_s']:.3g} scenario-steps/s "
+                  f"(run only), {r['scenario_steps_per_s_with_compile']:.3g} incl. compile, peak RSS "
+                  f"{r['peak_rss_MiB']:.0f} MiB", end="")
     print()
     if args.json:
         args.json.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")
