@@ -37,7 +37,8 @@ over 2 s and then hold:
   SaveAt(t1=True), max_steps 100000, on the same flattened [pose, dyn] and tdyn.derivative rates as
   SciPy, the inputs at t the same smoothstep ramp (in jnp, so that it traces). At every batch of the
   tdyn rows the solve is vmapped over the same parameters (the cog_x sweep, sharded the same way; at
-  batch 1 the unswept vehicle) and jitted; first call and best later call are timed as for tdyn, in
+  batch 1 the unswept vehicle) and jitted, on one device (on several CPU devices its LAPACK solves
+  deadlock the intra-op thread pool); first call and best later call are timed as for tdyn, in
   the worker's dtype (a float32 failure is reported, not raised). Its equivalent throughput is batch *
   N / run time, as for SciPy; the report gives tdyn's throughput over diffrax's at the same batch
   (= diffrax run time / tdyn run time) and checks tdyn >= 10x diffrax at batch 1024.
@@ -333,6 +334,11 @@ def measure(args) -> dict:
     if args.no_diffrax or diffrax is None:
         out["diffrax_skipped"] = "skipped (--no-diffrax)" if args.no_diffrax else \
             'not installed (pip install -e ".[bench]")'
+    elif devices > 1 and jax.devices()[0].platform == "cpu":
+        # Its implicit stages solve by LAPACK getrf, which waits inside the intra-op thread pool: on two
+        # CPU devices the batch-1024 solve hung (2026-12-21; batch 64 ran), as tdyn's own did before
+        # simulate.solve_dense.
+        out["diffrax_skipped"] = "not run on several CPU devices (its LAPACK solves deadlock the thread pool)"
     else:
         out["diffrax_version"] = diffrax.__version__
         out["diffrax"] = diffrax_rows(args, params, state0, inputs_of, batches, n, dt)
@@ -482,8 +488,8 @@ def report(args, results: list[dict]) -> str:
         peers = [res for res in rs if "diffrax" in res]
         if peers:
             sections.append(diffrax_tables(peers, sp, rs[0]["t_end_s"]))
-        else:
-            sections.append([f"diffrax peer: {rs[0]['diffrax_skipped']}"])
+        sections += [[f"diffrax peer, {res['dtype']} on {res['devices']} device(s): {res['diffrax_skipped']}"]
+                     for res in rs if "diffrax_skipped" in res]
         sections.append(target_lines(rs))
         parts.append("\n\n".join("\n".join(s) for s in sections if s))
     return "\n\n".join(parts)
