@@ -99,6 +99,21 @@ def test_jacobian_columns_match_central_differences(clean):
         assert np.max(np.abs(J[0][:, k] - fd)) < 1e-3 * scale, problem.names[k]
 
 
+def test_several_starts_evaluate_as_each_start_alone(clean):
+    """evaluate of S = 2 starts (vmapped over the starts) against each start alone (the one-start
+    program, which takes no vmap): residuals, Jacobians and model channels."""
+    ds = dataset.load(clean)
+    params = load_vehicle(ds.vehicle)
+    free = residuals.prm.parse_free(("ground.f_r", "body.cog_x_m"), params.ground.type, ())
+    problem = residuals.build(ds, params, free, sensor.SensorModel(offset=True, drift=False, gain=True))
+    X = problem.x0(np.array([[0.021, 1.5], [0.025, 1.62]]))
+    both = residuals.evaluate(problem, X)
+    for s in range(2):
+        alone = residuals.evaluate(problem, X[s:s + 1])
+        for a, b in zip(both, alone, strict=True):
+            np.testing.assert_allclose(a[s], b[0], rtol=1e-10, atol=1e-10)
+
+
 @pytest.fixture(scope="module")
 def degraded(clean, tmp_path_factory):
     return degrade.degrade(clean, tmp_path_factory.mktemp("deg") / "logger", LOGGER, seed=4)
