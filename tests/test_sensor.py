@@ -76,7 +76,10 @@ def test_sensor_table_and_defaults(tmp_path, clean):
             dataset.load(bad)
 
 
-def test_jacobian_columns_match_central_differences(clean):
+@pytest.fixture(scope="module")
+def sensed(clean):
+    """(problem, x): f_r free beside every sensor term, x with offsets, drifts, a gain and sub-sample
+    delays away from neutral."""
     ds = dataset.load(clean)
     params = load_vehicle(ds.vehicle)
     free = residuals.prm.parse_free(("ground.f_r",), params.ground.type, ())
@@ -88,6 +91,11 @@ def test_jacobian_columns_match_central_differences(clean):
     x[1 + R:1 + 2 * R] = [0.5, -1.0, 2.0]  # drifts
     x[1 + 2 * R] = 1.03
     x[2 + 2 * R:] = [0.031, 0.0547, 0.0768]  # delays [s], sub-sample
+    return problem, x
+
+
+def test_jacobian_columns_match_central_differences(sensed):
+    problem, x = sensed
     r, J, _ = residuals.evaluate(problem, x[None])
     f = jax.jit(lambda xx: residuals._evaluate(problem.static, xx, problem.arrays, False)[0])
     for k in range(x.size):
@@ -99,19 +107,20 @@ def test_jacobian_columns_match_central_differences(clean):
         assert np.max(np.abs(J[0][:, k] - fd)) < 1e-3 * scale, problem.names[k]
 
 
-def test_several_starts_evaluate_as_each_start_alone(clean):
+def test_several_starts_evaluate_as_each_start_alone(sensed):
     """evaluate of S = 2 starts (vmapped over the starts) against each start alone (the one-start
-    program, which takes no vmap): residuals, Jacobians and model channels."""
-    ds = dataset.load(clean)
-    params = load_vehicle(ds.vehicle)
-    free = residuals.prm.parse_free(("ground.f_r", "body.cog_x_m"), params.ground.type, ())
-    problem = residuals.build(ds, params, free, sensor.SensorModel(offset=True, drift=False, gain=True))
-    X = problem.x0(np.array([[0.021, 1.5], [0.025, 1.62]]))
+    program, which takes no vmap): residuals, Jacobians and model channels, to the rounding that the
+    two programs' different operation order leaves after about 600 steps (a few 1e-9 where it is largest)."""
+    problem, x = sensed
+    other = x.copy()
+    other[0] = residuals.prm.to_u(problem.static.free, np.array([[0.025]]))[0, 0]
+    other[-1] = 0.02
+    X = np.stack([x, other])
     both = residuals.evaluate(problem, X)
     for s in range(2):
         alone = residuals.evaluate(problem, X[s:s + 1])
         for a, b in zip(both, alone, strict=True):
-            np.testing.assert_allclose(a[s], b[0], rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(a[s], b[0], rtol=1e-7, atol=1e-7)
 
 
 @pytest.fixture(scope="module")
