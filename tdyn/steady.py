@@ -36,7 +36,7 @@ CONVERGED = 1e-12  # relative Newton correction max_i |dz_i| / max(|z_i|, 1) at 
 ACCEPTED = 1e-9  # a steady state whose further correction is below this is reported converged
 PTC_ITERATIONS = 200
 PTC_DT0_S = 1e-3  # first pseudo-time step [s], short against the wheel-spin time constants
-STEP_LENGTHS = 2.0 ** -np.arange(12)  # damping factors tried at each iteration, all in parallel (numpy: no
+STEP_LENGTHS = 2.0 ** -np.arange(12)  # damping factors, tried longest first until one passes (numpy: no
 # array at import, so an entry point can still set the device count)
 
 
@@ -69,6 +69,15 @@ def _rate_norm(z, r):
     return jnp.sqrt(jnp.mean((r / jnp.maximum(jnp.abs(z), 1.0)) ** 2))
 
 
+def _trial(f, J, z, dz, t):
+    """(z_t, f(z_t), the simplified correction s_t = -(df/dz)^-1 f(z_t) with df/dz at z, whether s_t
+    shrinks: |s_t| < (1 - t/4) |dz|) at the trial point z_t = z + t dz."""
+    z_t = z + t * dz
+    r_t = f(z_t)
+    s_t = solve_dense(J, -r_t)
+    return z_t, r_t, s_t, jnp.sum(s_t * s_t) < jnp.sum(dz * dz) * (1.0 - t / 4.0) ** 2
+
+
 def solve(f, z0, newton_iterations=NEWTON_ITERATIONS, ptc_iterations=PTC_ITERATIONS, dt0_s=PTC_DT0_S):
     """Root of f from the guess z0: damped Newton, and where it has not converged after
     `newton_iterations`, pseudo-transient continuation from z0 again. Returns the iterate with the
@@ -83,27 +92,35 @@ def solve(f, z0, newton_iterations=NEWTON_ITERATIONS, ptc_iterations=PTC_ITERATI
     where the step lands on a non-finite point. It follows the transient from z0 to the stable steady
     state that a rollout would reach; as f -> 0, dt grows without bound and the step becomes Newton's.
 
-    Both share one loop body (one linearisation and one batch of trial rates per iteration), a
-    while_loop that stops each point once its correction is below CONVERGED: under vmap a point's
-    iterates do not depend on the rest of the batch.
+    Both share one loop body (one linearisation per iteration; the trial step lengths one after the
+    other, longest first, only as far as the first that passes, so a full Newton step costs one
+    evaluation of f beside the linearisation), a while_loop that stops each point once its correction
+    is below CONVERGED: under vmap a point's iterates do not depend on the rest of the batch.
     """
     eye = jnp.eye(z0.shape[0])
     total = newton_iterations + ptc_iterations
+    lengths = jnp.asarray(STEP_LENGTHS, z0.dtype)
 
     def body(carry):
         k, z, ptc, dt, norm, best, best_size = carry
         J, r = _jacobian_and_rates(f, z)
         dz = solve_dense(jnp.where(ptc, eye / dt, 0.0) - J, r)
-        cand = z[None, :] + STEP_LENGTHS[:, None] * dz[None, :]
-        rates = jax.vmap(f)(cand)
-        simplified = solve_dense(J, -rates.T).T
-        shrink = jnp.sum(simplified * simplified, axis=1) < jnp.sum(dz * dz) * (1.0 - STEP_LENGTHS / 4.0) ** 2
-        pick = jnp.where(jnp.any(shrink), jnp.argmax(shrink), STEP_LENGTHS.shape[0] - 1)
-        norm_new = _rate_norm(cand[0], rates[0])
-        finite = jnp.isfinite(norm_new) & jnp.all(jnp.isfinite(simplified[0]))
-        pick = jnp.where(ptc, jnp.where(finite, 0, -1), pick)
-        znew = jnp.where(pick >= 0, cand[pick], z)
-        size = jnp.where(pick >= 0, _relative(znew, simplified[pick]), jnp.inf)
+        z_full, r_full, s_full, shrinks = _trial(f, J, z, dz, lengths[0])
+
+        def shorter(c):
+            i = c[0] + 1
+            z_t, _, s_t, ok = _trial(f, J, z, dz, lengths[i])
+            return i, z_t, s_t, ok
+
+        # Newton: the longest step length whose correction shrinks, tried longest first and only as
+        # far as needed (the shortest when none does); the continuation takes the full step.
+        _, z_new, s_new, _ = jax.lax.while_loop(lambda c: ~ptc & ~c[3] & (c[0] + 1 < lengths.shape[0]), shorter,
+                                                (0, z_full, s_full, shrinks))
+        norm_new = _rate_norm(z_full, r_full)
+        finite = jnp.isfinite(norm_new) & jnp.all(jnp.isfinite(s_full))
+        moved = ~ptc | finite
+        znew = jnp.where(ptc, jnp.where(finite, z_full, z), z_new)
+        size = jnp.where(moved, _relative(znew, jnp.where(ptc, s_full, s_new)), jnp.inf)
         dt = jnp.where(finite, jnp.minimum(dt * norm / norm_new, 1e12), dt / 10.0)
         norm = jnp.where(finite, norm_new, norm)
         better = size < best_size
