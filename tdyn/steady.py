@@ -113,14 +113,15 @@ def solve(f, z0, newton_iterations=NEWTON_ITERATIONS, ptc_iterations=PTC_ITERATI
             return i, z_t, s_t, ok
 
         # Newton: the longest step length whose correction shrinks, tried longest first and only as
-        # far as needed (the shortest when none does); the continuation takes the full step.
-        _, z_new, s_new, _ = jax.lax.while_loop(lambda c: ~ptc & ~c[3] & (c[0] + 1 < lengths.shape[0]), shorter,
-                                                (0, z_full, s_full, shrinks))
+        # far as needed (the shortest when none does); the continuation takes the full step (the loop
+        # does not run: z_t, s_t stay the full step's) unless it lands on a non-finite point.
+        _, z_t, s_t, _ = jax.lax.while_loop(lambda c: ~ptc & ~c[3] & (c[0] + 1 < lengths.shape[0]), shorter,
+                                            (0, z_full, s_full, shrinks))
         norm_new = _rate_norm(z_full, r_full)
         finite = jnp.isfinite(norm_new) & jnp.all(jnp.isfinite(s_full))
-        moved = ~ptc | finite
-        znew = jnp.where(ptc, jnp.where(finite, z_full, z), z_new)
-        size = jnp.where(moved, _relative(znew, jnp.where(ptc, s_full, s_new)), jnp.inf)
+        stay = ptc & ~finite
+        znew = jnp.where(stay, z, z_t)
+        size = jnp.where(stay, jnp.inf, _relative(znew, s_t))
         dt = jnp.where(finite, jnp.minimum(dt * norm / norm_new, 1e12), dt / 10.0)
         norm = jnp.where(finite, norm_new, norm)
         better = size < best_size
