@@ -152,9 +152,8 @@ def ramp_at(t: float) -> float:
 
 
 def ramp_traced(t):
-    """ramp_at in jnp, for a traced t (smoothstep's np.clip cannot take a tracer)."""
-    x = jnp.clip(t / RAMP_S, 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
+    """ramp_at for a traced t (smoothstep in jax.numpy)."""
+    return tdyn.scenario.smoothstep(t / RAMP_S, jnp)
 
 
 def straight_inputs(dt: float):

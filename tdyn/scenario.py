@@ -73,9 +73,10 @@ def constant(carrier_speed_rad_s=0.0, motor_torque_Nm=0.0, grade_rad=0.0, steer_
                    motor_large, bypass)
 
 
-def smoothstep(x):
-    """3x^2 - 2x^3 on [0, 1], clamped: a ramp with zero slope at both ends."""
-    x = np.clip(x, 0.0, 1.0)
+def smoothstep(x, xp=np):
+    """3x^2 - 2x^3 on [0, 1], clamped: a ramp with zero slope at both ends. xp: the array module
+    (numpy on the host, jax.numpy for a traced x)."""
+    x = xp.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
 
 
