@@ -221,10 +221,16 @@ def wheels(params: VehicleParams, W, vxw, vyw, q, drive_states, inputs: Inputs) 
     return Wheels(Fxw=Fx + Rx, Fy=Fy, q_rate=q_rate, drive_rate=drv.rates, outputs=outputs, drive_outputs=drv.outputs)
 
 
+@jax.jit
 def derivative(params: VehicleParams, state: State, inputs: Inputs):
     """Rates of the state and the logged outputs at one instant (docs/model.md section 3.1-3.6).
 
     Returns (pose_rate [3], Dyn of rates, outputs dict). Per-wheel outputs have shape [4].
+
+    Jitted, so that in a program it is one call: JAX transforms its body once per kind of
+    transformation (jvp, vmap) and reuses that wherever the same transformation meets it again, where
+    a plain function is traced anew at every call site (10 in the steady solve, whose loops vmap
+    traces more than once). XLA inlines the call; the values are bit-identical (docs/model.md section 5).
     """
     b = params.body
     v_x, v_y, r = state.dyn.body[0], state.dyn.body[1], state.dyn.body[2]
