@@ -124,16 +124,28 @@ def _label(name: str, v) -> str:
     return f"{name} = {v}" if isinstance(v, str) else f"{name} = {v:g}"
 
 
+def _positions(values, column) -> np.ndarray:
+    """Each point's position among an axis' values (-1 for a value not on the axis)."""
+    where = {v: k for k, v in enumerate(values)}
+    return np.asarray([where.get(v, -1) for v in np.asarray(column).tolist()], dtype=int)
+
+
+def _first_values(cell, n: int, y, sel) -> np.ndarray:
+    """[n]: at each cell number 0..n-1 the y of the first point of sel in that cell (NaN for none);
+    cell [points], -1 off the grid. One pass over the points, where a mask per cell is quadratic."""
+    pts = np.flatnonzero(sel & (cell >= 0))
+    cells, first = np.unique(cell[pts], return_index=True)
+    out = np.full(n, np.nan)
+    out[cells] = y[pts[first]]
+    return out
+
+
 def _heatmap(fig, a, x_axis, second, columns, y, sel, output, scale) -> None:
     """y over the first two numeric axes of the points sel, as a colour map on one scale."""
-    xs = np.asarray(x_axis.values)
-    grid = np.full((len(second.values), len(xs)), np.nan)
-    for i, xv in enumerate(xs):
-        for j, sv in enumerate(second.values):
-            m = sel & (np.asarray(columns[x_axis.name]) == xv) & (np.asarray(columns[second.name]) == sv)
-            if m.any():
-                grid[j, i] = y[m][0]
-    im = a.pcolormesh(xs, np.asarray(second.values), grid, shading="nearest", cmap="viridis",
+    xs, ss = np.asarray(x_axis.values), np.asarray(second.values)
+    i, j = _positions(x_axis.values, columns[x_axis.name]), _positions(second.values, columns[second.name])
+    grid = _first_values(np.where((i >= 0) & (j >= 0), j * xs.size + i, -1), ss.size * xs.size, y, sel)
+    im = a.pcolormesh(xs, ss, grid.reshape(ss.size, xs.size), shading="nearest", cmap="viridis",
                       vmin=scale[0], vmax=scale[1])
     fig.colorbar(im, ax=a, label=output)
     a.set_ylabel(second.name)
@@ -143,10 +155,10 @@ def _lines(a, x_axis, second, columns, y, sel, output) -> None:
     """y over the first axis of the points sel, one line per value of the second axis."""
     xs = np.asarray(x_axis.values)
     xpos = xs if x_axis.numeric else np.arange(len(xs))
+    i = _positions(x_axis.values, columns[x_axis.name])
     for sv in second.values if second is not None else [None]:
         m = sel if sv is None else sel & (np.asarray(columns[second.name]) == sv)
-        order = [np.flatnonzero(m & (np.asarray(columns[x_axis.name]) == xv))[:1] for xv in xs]
-        a.plot(xpos, [y[o[0]] if o.size else np.nan for o in order], "o-", ms=3,
+        a.plot(xpos, _first_values(i, len(xs), y, m), "o-", ms=3,
                label=None if sv is None else _label(second.name, sv))
     a.set_ylabel(output)
     if second is not None:

@@ -225,3 +225,43 @@ def jax_first(u):
     import jax
 
     return jax.tree.map(lambda a: a[0], u)
+
+
+def test_sweep_figure_draws_each_point_in_its_cell(tmp_path):
+    """The heatmap and line figures put every point's value at its own grid position, from a table in
+    shuffled order, with a third axis (one panel per value) and a point repeated (the first one drawn)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    from tdyn import plots
+    from tdyn.sweep.grid import Axis
+
+    xs, ys, modes = (0.5, 1.0, 2.0), tuple(np.linspace(10.0, 20.0, 9)), ("fws", "4ws")
+    pts = [(x, y, m) for x in xs for y in ys for m in modes]
+    order = np.random.default_rng(3).permutation(len(pts))
+    table = [pts[k] for k in order] + [(xs[0], ys[0], "fws")]
+    value = lambda x, y, m: 100.0 * x + y + (0.5 if m == "4ws" else 0.0)
+    columns = {"a": np.array([p[0] for p in table]), "b": np.array([p[1] for p in table]),
+               "steer.mode": np.array([p[2] for p in table], dtype=object),
+               "out": np.array([value(*p) for p in table[:-1]] + [-1.0])}
+    heat_axes = [Axis("a", xs), Axis("b", ys), Axis("steer.mode", modes)]
+    line_axes = [Axis("b", ys), Axis("a", xs), Axis("steer.mode", modes)]
+    drawn = {}
+    save = plots.save
+    plots.save = lambda fig, path: drawn.__setitem__(str(path), fig)
+    try:
+        plots.sweep_figure(tmp_path / "heat.png", heat_axes, columns, "out")
+        plots.sweep_figure(tmp_path / "lines.png", line_axes, columns, "out")
+    finally:
+        plots.save = save
+    for panel, m in zip(drawn[str(tmp_path / "heat.png")].axes, modes):
+        grid = np.asarray(panel.collections[0].get_array()).reshape(len(ys), len(xs))
+        np.testing.assert_array_equal(grid, [[value(x, y, m) for x in xs] for y in ys])
+    for panel, m in zip(drawn[str(tmp_path / "lines.png")].axes, modes):
+        lines = [ln for ln in panel.get_lines() if ln.get_label() in {f"a = {x:g}" for x in xs}]
+        for ln, x in zip(lines, xs):
+            np.testing.assert_array_equal(ln.get_ydata(), [value(x, y, m) for y in ys])
+        assert len(lines) == len(xs)
+    plt.close("all")
