@@ -380,13 +380,13 @@ def header(args, first: dict) -> list[str]:
         f"dt {dt * 1e3:g} ms = {n} steps, from rest; vehicle {shown(args.vehicle)}, {first['drive']} drive, "
         f"{first['n_dyn']} integrated states",
         f"- batches > 1: batch_rollout(in_axes=(0, None, None)) over a body.cog_x_m sweep of "
-        f"{COG_X_SPREAD[0]:g}-{COG_X_SPREAD[1]:g} L, batch axis sharded over the CPU devices",
+        f"{COG_X_SPREAD[0]:g}-{COG_X_SPREAD[1]:g} L, batch axis sharded over the devices",
     ]
 
 
 def throughput_table(results: list[dict], scipy_rate: float | None) -> list[str]:
     lines = [
-        "| dtype | CPU devices | batch | first call [s] (compile + run) | run [s] (best of n) "
+        "| dtype | devices | batch | first call [s] (compile + run) | run [s] (best of n) "
         "| scenario-steps/s | vs SciPy BDF | load avg at start |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
@@ -468,7 +468,7 @@ def target_lines(results: list[dict]) -> list[str]:
         for row in res["rollouts"]:
             if row["batch"] == TARGET_BATCH:
                 verdict = "met" if row["steps_per_s"] >= TARGET_STEPS_PER_S else "not met"
-                lines.append(f"- {res['dtype']}, {res['devices']} CPU device(s): {row['steps_per_s']:.3g} ({verdict})")
+                lines.append(f"- {res['dtype']}, {res['devices']} device(s): {row['steps_per_s']:.3g} ({verdict})")
     if lines:
         lines.insert(0, f"Target >= {TARGET_STEPS_PER_S:.0e} scenario-steps/s at batch {TARGET_BATCH}:")
     return lines
