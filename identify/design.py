@@ -152,6 +152,20 @@ def greedy(criterion: Criterion, A0, B0, A, B, k: int) -> list[dict]:
     return steps
 
 
+def value_and_gradient(f):
+    """z [m] -> (f(z), grad f(z) [m]) for a scalar f: m forward-mode derivatives along the unit vectors
+    from one jitted jvp program. jax.jacfwd, which carries the m tangents at once, made a program that
+    traced 3.5-4x and compiled 1.2-1.5x as long for the refinement's forward-over-forward rollouts,
+    to save hundredths of a second of run time (docs/model.md section 6.8)."""
+    slope = jax.jit(lambda z, e: jax.jvp(f, (z,), (e,)))
+
+    def at(z):
+        pairs = [slope(z, e) for e in jnp.eye(z.shape[0], dtype=z.dtype)]
+        return pairs[0][0], jnp.stack([d for _, d in pairs])
+
+    return at
+
+
 def refine(criterion: Criterion, A_rest, B_rest, info, z0, steps: int = 5, step0: float = 0.25):
     """Projected gradient descent on z in [0, 1]^m (the settings scaled to their ranges) of
     criterion(A_rest + A(z), B_rest + B(z)), info(z) -> (A(z), B(z)) [S, Q, Q] differentiable:
@@ -163,9 +177,9 @@ def refine(criterion: Criterion, A_rest, B_rest, info, z0, steps: int = 5, step0
         a, b = info(z)  # traced once: the program is the rollouts' forward-over-forward Jacobian
         return value(criterion, A_rest + a, B_rest + b)
 
-    both = jax.jit(jax.jacfwd(lambda z: (lambda v: (v, v))(f(z)), has_aux=True))
+    both = value_and_gradient(f)
     z = jnp.asarray(z0, float)
-    g, v = both(z)
+    v, g = both(z)
     first, kept, eta = float(v), 0, step0
     for _ in range(steps):
         g = jnp.where(((z <= 0.0) & (g > 0)) | ((z >= 1.0) & (g < 0)), 0.0, g)
@@ -173,7 +187,7 @@ def refine(criterion: Criterion, A_rest, B_rest, info, z0, steps: int = 5, step0
         if not scale > 0:
             break
         trial = jnp.clip(z - eta * g / scale, 0.0, 1.0)
-        g_new, v_new = both(trial)
+        v_new, g_new = both(trial)
         if float(v_new) < float(v):
             z, g, v, kept = trial, g_new, v_new, kept + 1
         else:

@@ -209,8 +209,8 @@ def test_refinement_raises_the_information_and_stays_in_range():
 def test_refinement_gradient_through_the_rollouts_matches_finite_differences():
     """information.traced, the information of a candidate as a function of its continuous settings
     (a steering cycle's radius and pedal) through the fit's rollouts: at the unrefined settings it is
-    the ranked information, and the criterion's jacfwd through it (the refinement's gradient) matches
-    central differences. The radius's steer angles once broke under the refinement's jit."""
+    the ranked information, and the refinement's gradient of the criterion through it
+    (design.value_and_gradient) matches central differences. The radius's steer angles once broke under the refinement's jit."""
     from tdyn.identify import design_job
 
     short = {"idle_s": 1.0, "ramp_s": 2.0, "straight_s": 0.5, "steer_ramp_s": 0.5, "circle_s": 1.0, "stop_s": 0.5}
@@ -229,7 +229,9 @@ def test_refinement_gradient_through_the_rollouts_matches_finite_differences():
     np.testing.assert_allclose(np.asarray(a), A[:, 0], rtol=1e-8)
     np.testing.assert_allclose(np.asarray(b), np.asarray(information.score(model, A, D))[:, 0], rtol=1e-8)
     f = lambda v: design.value(criterion, *info(v))
-    g = np.asarray(jax.jit(jax.jacfwd(f))(jnp.asarray(v0)))
+    value, g = design.value_and_gradient(f)(jnp.asarray(v0))
+    g = np.asarray(g)
+    assert float(value) == pytest.approx(float(f(jnp.asarray(v0))), rel=1e-12)
     step = 1e-4 * v0
     fd = [(float(f(jnp.asarray(v0 + step * e))) - float(f(jnp.asarray(v0 - step * e)))) / (2 * step[i])
           for i, e in enumerate(np.eye(2))]
