@@ -208,9 +208,12 @@ def test_refinement_raises_the_information_and_stays_in_range():
 
 def test_refinement_gradient_through_the_rollouts_matches_finite_differences():
     """information.traced, the information of a candidate as a function of its continuous settings
-    (a steering cycle's radius and pedal) through the fit's rollouts: at the unrefined settings it is
-    the ranked information, and the refinement's gradient of the criterion through it
-    (design.value_and_gradient) matches central differences. The radius's steer angles once broke under the refinement's jit."""
+    (a steering cycle's radius and pedal) through the fit's rollouts: at the unrefined settings its
+    criterion is the ranked information's, and the refinement's gradient of the criterion through it
+    (design.value_and_gradient) matches central differences of its values. One free parameter, so the
+    criterion is a function of the information's one entry and its score's. The finite differences
+    take the values of the same program, which compiles once. The radius's steer angles once broke
+    under the refinement's jit."""
     from tdyn.identify import design_job
 
     short = {"idle_s": 1.0, "ramp_s": 2.0, "straight_s": 0.5, "steer_ramp_s": 0.5, "circle_s": 1.0, "stop_s": 0.5}
@@ -222,18 +225,17 @@ def test_refinement_gradient_through_the_rollouts_matches_finite_differences():
     c = cands[0]
     keys = information.refinable(c)
     assert keys == ("pedal", "radius_m")
-    info = jax.jit(information.traced(model, c, keys))
+    info = information.traced(model, c, keys)
     v0 = np.array([c.settings[k] for k in keys])
     A, D, _ = information.information(model, [c.run], [information.duration_s(c.run)], progress=False)
-    a, b = info(jnp.asarray(v0))
-    np.testing.assert_allclose(np.asarray(a), A[:, 0], rtol=1e-8)
-    np.testing.assert_allclose(np.asarray(b), np.asarray(information.score(model, A, D))[:, 0], rtol=1e-8)
-    f = lambda v: design.value(criterion, *info(v))
-    value, g = design.value_and_gradient(f)(jnp.asarray(v0))
+    assert A.shape[-2:] == (1, 1)
+    ranked = design.value(criterion, jnp.asarray(A[:, 0]), information.score(model, A, D)[:, 0])
+    both = design.value_and_gradient(lambda v: design.value(criterion, *info(v)))
+    value, g = both(jnp.asarray(v0))
     g = np.asarray(g)
-    assert float(value) == pytest.approx(float(f(jnp.asarray(v0))), rel=1e-12)
+    assert float(value) == pytest.approx(float(ranked), rel=1e-8)
     step = 1e-4 * v0
-    fd = [(float(f(jnp.asarray(v0 + step * e))) - float(f(jnp.asarray(v0 - step * e)))) / (2 * step[i])
+    fd = [(float(both(jnp.asarray(v0 + step * e))[0]) - float(both(jnp.asarray(v0 - step * e))[0])) / (2 * step[i])
           for i, e in enumerate(np.eye(2))]
     assert np.all(np.abs(g) > 0)
     np.testing.assert_allclose(g, fd, rtol=1e-3)

@@ -1,8 +1,9 @@
 """SIGKILL at random moments (docs/model.md section 8.2): `tdyn simulate`, `sweep` and `fit` run once to
-the end (which measures how long the job takes, T, and warms the compile cache), are then killed twice
-after delays drawn from a seeded RNG over [0.1 T, T], and run once more: after every kill the --out
-folder is absent or whole, and the last run leaves it whole with no temporaries beside it. While the
-first fit runs, a second fit into the same folder is refused by the lock and writes nothing.
+the end (which warms the compile cache) and once more (which measures how long the job takes with the
+cache warm, T), are then killed twice after delays drawn from a seeded RNG over [0.1 T, T], so that each
+kill lands inside a job, and run once more: after every kill the --out folder is absent or whole, and
+the last run leaves it whole with no temporaries beside it. While the first fit runs, a second fit into
+the same folder is refused by the lock and writes nothing.
 """
 
 from __future__ import annotations
@@ -92,11 +93,13 @@ def _while_locked(out: Path, proc: subprocess.Popen) -> None:
 def test_a_killed_job_leaves_its_folder_whole_or_absent(name, tmp_path):
     argv, whole = JOBS[name]
     out = tmp_path / "out"
-    t0 = time.perf_counter()
     proc = _start(argv, out)
     if name == "fit":
         _while_locked(out, proc)
     _finish(proc)
+    assert whole(out)
+    t0 = time.perf_counter()
+    _finish(_start(argv, out))
     T = time.perf_counter() - t0
     assert whole(out)
     for i, delay in enumerate(RNG.uniform(0.1 * T, T) for _ in range(KILLS)):

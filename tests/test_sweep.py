@@ -227,7 +227,7 @@ def jax_first(u):
     return jax.tree.map(lambda a: a[0], u)
 
 
-def test_sweep_figure_draws_each_point_in_its_cell(tmp_path):
+def test_sweep_figure_draws_each_point_in_its_cell(tmp_path, monkeypatch, request):
     """The heatmap and line figures put every point's value at its own grid position, from a table in
     shuffled order, with a third axis (one panel per value) and a point repeated (the first one drawn)."""
     import matplotlib
@@ -249,13 +249,10 @@ def test_sweep_figure_draws_each_point_in_its_cell(tmp_path):
     heat_axes = [Axis("a", xs), Axis("b", ys), Axis("steer.mode", modes)]
     line_axes = [Axis("b", ys), Axis("a", xs), Axis("steer.mode", modes)]
     drawn = {}
-    save = plots.save
-    plots.save = lambda fig, path: drawn.__setitem__(str(path), fig)
-    try:
-        plots.sweep_figure(tmp_path / "heat.png", heat_axes, columns, "out")
-        plots.sweep_figure(tmp_path / "lines.png", line_axes, columns, "out")
-    finally:
-        plots.save = save
+    monkeypatch.setattr(plots, "save", lambda fig, path: drawn.__setitem__(str(path), fig))
+    request.addfinalizer(lambda: plt.close("all"))  # the figures are kept open by the stand-in for save
+    plots.sweep_figure(tmp_path / "heat.png", heat_axes, columns, "out")
+    plots.sweep_figure(tmp_path / "lines.png", line_axes, columns, "out")
     for panel, m in zip(drawn[str(tmp_path / "heat.png")].axes, modes):
         grid = np.asarray(panel.collections[0].get_array()).reshape(len(ys), len(xs))
         np.testing.assert_array_equal(grid, [[value(x, y, m) for x in xs] for y in ys])
@@ -264,4 +261,3 @@ def test_sweep_figure_draws_each_point_in_its_cell(tmp_path):
         for ln, x in zip(lines, xs):
             np.testing.assert_array_equal(ln.get_ydata(), [value(x, y, m) for y in ys])
         assert len(lines) == len(xs)
-    plt.close("all")
