@@ -220,14 +220,18 @@ def test_planar_backend_rollout_is_the_planar_kernel_bit_for_bit():
         tdyn.backend.by_name("planar", terrain=None)
 
 
-def test_tangent_rollouts_equal_jacfwd_of_the_vmapped_rollouts():
+@pytest.mark.parametrize("backend, duration_s", [(tdyn.backend.Planar(), 1.5), (tdyn.backend.MJX(), 0.3)],
+                         ids=["planar", "mjx"])
+def test_tangent_rollouts_equal_jacfwd_of_the_vmapped_rollouts(backend, duration_s):
     """backend.tangent_rollouts (forward sensitivities carried through one scan) against jax.jacfwd
-    of the same runs rolled out by backend.rollout and vmapped: two runs with different CoG and
-    speed commands, derivatives in K, k_z and the CoG, which also moves the start's wheel loads."""
-    u = scenario.straight(1.5, float(REF.sim.dt_s), 3.0, ramp_s=0.5)
+    of the same runs rolled out by backend.rollout and vmapped, on the planar and the 3D backend (the
+    fit's Jacobian on either): two runs with different CoG and speed commands, derivatives in K, k_z
+    and the CoG, which also moves the start's wheel loads."""
+    u = scenario.straight(duration_s, float(REF.sim.dt_s), 3.0, ramp_s=0.5)
     inputs = jax.tree.map(lambda a: jnp.stack([a, 0.7 * a]), u)
     base = tdyn.set_field(jax.tree.map(lambda a: jnp.stack([a, a]), REF), "body.cog_x_m", jnp.array([1.4, 1.7]))
     names = ("front_axle_torque_Nm", "vehicle_speed_mps")
+    backend = backend.at_dt(float(REF.sim.dt_s))
 
     def params_of(x):
         p = tdyn.set_field(base, "ground.K_m", jnp.broadcast_to(x[0], (2,)))
@@ -235,14 +239,15 @@ def test_tangent_rollouts_equal_jacfwd_of_the_vmapped_rollouts():
         return tdyn.set_field(p, "body.cog_x_m", base.body.cog_x_m + x[2])
 
     def channels(x):
-        out = jax.vmap(lambda q, uu: tdyn.backend.rollout(tdyn.backend.Planar(), q, uu)[1])(params_of(x), inputs)
+        out = jax.vmap(lambda q, uu: tdyn.backend.rollout(backend, q, uu)[1])(params_of(x), inputs)
         return jnp.stack([out[c] for c in names])
 
     x0 = jnp.array([0.013, 8.6e5, 0.0])
-    y, dy = jax.jit(lambda x: tdyn.backend.tangent_rollouts(tdyn.backend.Planar(), params_of, x, inputs, names))(x0)
+    y, dy = jax.jit(lambda x: tdyn.backend.tangent_rollouts(backend, params_of, x, inputs, names))(x0)
     assert y.shape == (2, 2, u.grade_rad.shape[0]) and dy.shape == y.shape + (3,)
-    np.testing.assert_allclose(np.asarray(y), np.asarray(channels(x0)), rtol=1e-12, atol=1e-9)
-    expected = np.asarray(jax.jit(jax.jacfwd(channels))(x0))
+    expected, values = jax.jit(jax.jacfwd(lambda x: (lambda c: (c, c))(channels(x)), has_aux=True))(x0)
+    np.testing.assert_allclose(np.asarray(y), np.asarray(values), rtol=1e-12, atol=1e-9)
+    expected = np.asarray(expected)
     scale = np.max(np.abs(expected), axis=(0, 1, 2))
     assert np.all(scale > 0)
     np.testing.assert_array_less(np.max(np.abs(np.asarray(dy) - expected), axis=(0, 1, 2)) / scale, 1e-10)
