@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # One persistent compile cache for the test session's processes: the pytest-xdist workers (pyproject
 # addopts) compile many of the same programs (the reference vehicle's steady state and rollouts).
 jax.config.update("jax_compilation_cache_dir", str(ROOT / ".pytest_cache" / "jax"))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # the small programs too, as the CLI
 VEHICLE = ROOT / "data" / "ewh35" / "vehicle.toml"
 BAD_VEHICLES = Path(__file__).resolve().parent / "data" / "bad_vehicles"
 

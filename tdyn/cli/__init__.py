@@ -125,9 +125,11 @@ def main(argv: list[str] | None = None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    # Compiled programs are cached on disk, so a second run of the same job skips the compile.
+    # Compiled programs are cached on disk, so a second run of the same job skips the compile. All of
+    # them: a fit's four dozen small programs (the host code's array operations) took 1.9 s to compile
+    # and take 0.25 s to load (docs/model.md section 5).
     jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "tdyn" / "jax"))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     from tdyn.distributed import ProcessLost
 
     try:
