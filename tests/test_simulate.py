@@ -245,7 +245,11 @@ def test_tangent_rollouts_equal_jacfwd_of_the_vmapped_rollouts(backend, duration
     x0 = jnp.array([0.013, 8.6e5, 0.0])
     y, dy = jax.jit(lambda x: tdyn.backend.tangent_rollouts(backend, params_of, x, inputs, names))(x0)
     assert y.shape == (2, 2, u.grade_rad.shape[0]) and dy.shape == y.shape + (3,)
-    expected, values = jax.jit(jax.jacfwd(lambda x: (lambda c: (c, c))(channels(x)), has_aux=True))(x0)
+    def channels_twice(x):
+        c = channels(x)
+        return c, c
+
+    expected, values = jax.jit(jax.jacfwd(channels_twice, has_aux=True))(x0)
     np.testing.assert_allclose(np.asarray(y), np.asarray(values), rtol=1e-12, atol=1e-9)
     expected = np.asarray(expected)
     scale = np.max(np.abs(expected), axis=(0, 1, 2))

@@ -227,14 +227,9 @@ def jax_first(u):
     return jax.tree.map(lambda a: a[0], u)
 
 
-def test_sweep_figure_draws_each_point_in_its_cell(tmp_path, monkeypatch, request):
+def test_sweep_figure_draws_each_point_in_its_cell(tmp_path, monkeypatch):
     """The heatmap and line figures put every point's value at its own grid position, from a table in
     shuffled order, with a third axis (one panel per value) and a point repeated (the first one drawn)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
-
     from tdyn import plots
     from tdyn.sweep.grid import Axis
 
@@ -250,7 +245,6 @@ def test_sweep_figure_draws_each_point_in_its_cell(tmp_path, monkeypatch, reques
     line_axes = [Axis("b", ys), Axis("a", xs), Axis("steer.mode", modes)]
     drawn = {}
     monkeypatch.setattr(plots, "save", lambda fig, path: drawn.__setitem__(str(path), fig))
-    request.addfinalizer(lambda: plt.close("all"))  # the figures are kept open by the stand-in for save
     plots.sweep_figure(tmp_path / "heat.png", heat_axes, columns, "out")
     plots.sweep_figure(tmp_path / "lines.png", line_axes, columns, "out")
     for panel, m in zip(drawn[str(tmp_path / "heat.png")].axes, modes):
