@@ -30,7 +30,7 @@ from tdyn.identify import parameters as prm
 from tdyn.identify import sensor as sen
 from tdyn.identify.dataset import ADDED, Dataset, DatasetError, Run, grid, simulation_dt
 from tdyn import backend as tdyn_backend
-from tdyn import scenario, steady, steering
+from tdyn import programs, scenario, steady, steering
 from tdyn.params import (VehicleParams, added_masses, get_field, pytree_dataclass, set_field, stack,
                          with_added_masses)
 
@@ -302,6 +302,12 @@ def _evaluate_many(static: Static, X, arrays: Arrays, with_jacobian: bool):
 
 def evaluate(problem: Problem, X, with_jacobian: bool = True):
     """Residuals r [S, n], Jacobians J [S, n, K] and model channels y [S, C, R, N] at optimiser
-    vectors X [S, K] (several starts at once; one compile per problem shape)."""
-    X = jnp.atleast_2d(jnp.asarray(X, float))
-    return jax.device_get(_evaluate_many(problem.static, X, problem.arrays, with_jacobian))
+    vectors X [S, K] (several starts at once; one compile per problem shape, its traced program kept
+    on disk by tdyn.programs, so a warm run does not trace it)."""
+    arrays = problem.arrays
+    placed = arrays.data.sharding
+    if isinstance(placed, jax.sharding.NamedSharding):  # the runs spread over devices: X on each of them
+        placed = jax.sharding.NamedSharding(placed.mesh, jax.sharding.PartitionSpec())
+    X = jax.device_put(jnp.atleast_2d(jnp.asarray(X, float)), placed)
+    fun = lambda X, arrays: _evaluate_many(problem.static, X, arrays, with_jacobian)
+    return jax.device_get(programs.compiled(fun, (problem.static, with_jacobian), X, arrays)(X, arrays))

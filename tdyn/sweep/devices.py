@@ -9,8 +9,8 @@ parts with the same single-device program, so the table does not depend on the d
 count: each point's arithmetic is independent of the others', and the part size is the same on any
 number of devices, while a partitioned (SPMD: jit or shard_map over a mesh) program was measured to
 differ from the single-device one in the last bit. Other chunk sizes agree to rounding (the last bit
-of a derivative may differ). The per-device programs compile side by side, and stay cached for the
-process (`_EXECUTABLES`).
+of a derivative may differ). The chunk program is traced once and kept on disk (tdyn.programs); the
+per-device programs compile side by side, and stay cached for the process.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 from jax.sharding import SingleDeviceSharding
 
+from tdyn import programs
 from tdyn.sweep.point import Plan, batched
 
 # Points per device in a chunk come in multiples of LANES, the widest SIMD vector of doubles (AVX-512),
@@ -28,9 +29,6 @@ from tdyn.sweep.point import Plan, batched
 # size on any number of devices, so the table's bits do not depend on the device count; other shard
 # sizes may change the last bit of a derivative (measured: 8 against 16 points).
 LANES = 8
-
-# (plan, device, shard rows, fields, params structure, template shapes) -> compiled chunk function
-_EXECUTABLES: dict = {}
 
 
 def shard_rows(chunk: int, n: int) -> int:
@@ -50,23 +48,19 @@ def local(devices: list) -> list:
 
 
 def executables(plan: Plan, base_on: dict, tmpl_on: dict, rows: int, n_fields: int) -> dict:
-    """{device: compiled chunk function for a shard of rows points}: one single-device program per
-    device, compiled side by side in threads (the compiler releases the GIL)."""
-    fn = batched(plan)
+    """{device: compiled chunk function for a shard of rows points}: one single-device program,
+    traced once (and kept on disk, tdyn.programs), compiled for each device side by side in threads
+    (the compiler releases the GIL)."""
     f = jnp.result_type(float)
 
-    def build(d):
-        key = (plan, d, rows, n_fields, jax.tree.structure(base_on[d]),
-               tuple(a.shape for a in jax.tree.leaves(tmpl_on[d])))
-        if key not in _EXECUTABLES:
-            sd = SingleDeviceSharding(d)
-            x = jax.ShapeDtypeStruct((rows, n_fields), f, sharding=sd)
-            w = jax.ShapeDtypeStruct((rows,), f, sharding=sd)
-            _EXECUTABLES[key] = fn.lower(base_on[d], tmpl_on[d], x, w).compile()
-        return _EXECUTABLES[key]
+    def args(d):
+        sd = SingleDeviceSharding(d)
+        return (base_on[d], tmpl_on[d], jax.ShapeDtypeStruct((rows, n_fields), f, sharding=sd),
+                jax.ShapeDtypeStruct((rows,), f, sharding=sd))
 
     devices = list(base_on)
+    program = programs.exported(batched(plan), plan, *args(devices[0]))
     if len(devices) == 1:
-        return {devices[0]: build(devices[0])}
+        return {devices[0]: programs.executable(program, *args(devices[0]))}
     with ThreadPoolExecutor(len(devices)) as pool:
-        return dict(zip(devices, pool.map(build, devices)))
+        return dict(zip(devices, pool.map(lambda d: programs.executable(program, *args(d)), devices)))

@@ -1,0 +1,125 @@
+"""Traced programs kept on disk (tdyn.programs, docs/model.md section 5): a warm process loads the
+program instead of tracing it, gets the same bits, and never takes a program traced for other
+arguments, another static configuration or other sources."""
+
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tdyn import programs
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+    """A fresh programs folder (beside a compilation cache folder in tmp_path) and an empty memory, as
+    in a new process."""
+    monkeypatch.setattr(programs, "_folder", lambda: tmp_path / "programs")
+    monkeypatch.setattr(programs, "_EXPORTED", {})
+    monkeypatch.setattr(programs, "_COMPILED", {})
+    return tmp_path / "programs"
+
+
+def _counted():
+    traces = []
+
+    def fun(x, p):
+        traces.append(1)
+        return {"y": jnp.sin(x) * p["a"] + p["b"]}, jnp.cumsum(x)
+
+    return fun, traces
+
+
+def _new_process():
+    programs._EXPORTED.clear()
+    programs._COMPILED.clear()
+
+
+def test_a_warm_process_loads_the_program_and_gets_the_same_bits(folder):
+    fun, traces = _counted()
+    x, p = jnp.linspace(0.0, 3.0, 7), {"a": jnp.asarray(2.0), "b": jnp.arange(7.0)}
+    cold = programs.compiled(fun, "static", x, p)(x, p)
+    assert len(traces) == 1 and len(list(folder.glob("*.jaxexport"))) == 1
+    _new_process()
+    warm = programs.compiled(fun, "static", x, p)(x, p)
+    assert len(traces) == 1  # not traced again
+    direct = jax.jit(fun)(x, p)
+    for a, b, c in zip(jax.tree.leaves(cold), jax.tree.leaves(warm), jax.tree.leaves(direct)):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)
+
+
+@pytest.mark.parametrize("change", ["static", "shape", "dtype", "tree", "sources"])
+def test_other_arguments_static_or_sources_get_their_own_program(folder, monkeypatch, change):
+    fun, traces = _counted()
+    x, p = jnp.linspace(0.0, 3.0, 7), {"a": jnp.asarray(2.0), "b": jnp.arange(7.0)}
+    programs.compiled(fun, "static", x, p)
+    _new_process()
+    static = "static"
+    if change == "static":
+        static = "static2"
+    elif change == "shape":
+        x, p = jnp.linspace(0.0, 3.0, 8), {"a": p["a"], "b": jnp.arange(8.0)}
+    elif change == "dtype":
+        x = x.astype(jnp.float32)
+    elif change == "tree":
+        p = {"a": p["a"], "b": p["b"], "c": jnp.zeros(1)}
+    else:
+        monkeypatch.setattr(programs, "_sources", lambda: "an edited source tree")
+    y, _ = programs.compiled(fun, static, x, p)(x, p)
+    assert len(traces) == 2 and len(list(folder.glob("*.jaxexport"))) == 2
+    np.testing.assert_array_equal(y["y"], jnp.sin(x) * p["a"] + p["b"])
+
+
+def test_describe_prints_arrays_in_full_and_floats_to_their_last_digit():
+    big = np.arange(5000.0)
+    other = big.copy()
+    other[2500] += 1e-9
+    assert programs.describe(big) != programs.describe(other)
+    third = np.full(3, 1.0 / 3.0)
+    assert programs.describe(third) != programs.describe(np.nextafter(third, 1.0))
+    assert programs.describe((0.1 + 0.2,)) != programs.describe((0.3,))
+
+
+def test_an_unreadable_program_is_traced_again_and_rewritten(folder):
+    fun, traces = _counted()
+    x, p = jnp.linspace(0.0, 3.0, 7), {"a": jnp.asarray(2.0), "b": jnp.arange(7.0)}
+    programs.compiled(fun, "static", x, p)
+    (path,) = folder.glob("*.jaxexport")
+    path.write_bytes(path.read_bytes()[:100])  # a write cut short
+    _new_process()
+    with pytest.warns(UserWarning, match=f"{path.name}: unreadable stored program"):
+        y, _ = programs.compiled(fun, "static", x, p)(x, p)
+    assert len(traces) == 2
+    np.testing.assert_array_equal(y["y"], jnp.sin(x) * p["a"] + p["b"])
+    _new_process()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        programs.compiled(fun, "static", x, p)
+    assert len(traces) == 2  # the rewritten file loads
+
+
+def test_a_program_called_on_other_arguments_is_refused(folder):
+    fun, _ = _counted()
+    x, p = jnp.linspace(0.0, 3.0, 7), {"a": jnp.asarray(2.0), "b": jnp.arange(7.0)}
+    run = programs.compiled(fun, "static", x, p)
+    with pytest.raises(TypeError, match="compiled for"):
+        run(x, {"a": p["a"]})
+
+
+def test_without_a_folder_nothing_is_written(tmp_path, monkeypatch):
+    monkeypatch.setattr(programs, "_folder", lambda: None)
+    monkeypatch.setattr(programs, "_EXPORTED", {})
+    monkeypatch.setattr(programs, "_COMPILED", {})
+    fun, traces = _counted()
+    x, p = jnp.linspace(0.0, 3.0, 7), {"a": jnp.asarray(2.0), "b": jnp.arange(7.0)}
+    y, _ = programs.compiled(fun, "static", x, p)(x, p)
+    np.testing.assert_array_equal(y["y"], jnp.sin(x) * p["a"] + p["b"])
+    assert len(traces) == 1 and not list(tmp_path.rglob("*.jaxexport"))
+
+
+def test_the_folder_sits_beside_the_compilation_cache():
+    assert programs._folder() == Path(jax.config.jax_compilation_cache_dir).parent / "programs"
