@@ -13,8 +13,9 @@ the caller traces against (its repr, arrays in full and floats to the last digit
 tree, shapes, dtypes and sharding layouts (device counts, not device ids, so that one program serves
 each device of a sweep), the sources of tdyn, and the versions of jax, jaxlib and numpy with the
 float64 flag. An edited source file is a new digest, so a program is never stale. A missing or
-unreadable file is traced again and rewritten (atomically); with no compilation cache set
-(`jax_compilation_cache_dir`) or in a multi-process job, nothing is written. Cold, warm or without
+unreadable file is traced again and rewritten (atomically); a folder that cannot be written warns
+and the run goes on; with no compilation cache set (`jax_compilation_cache_dir`) or in a
+multi-process job, nothing is written. Cold, warm or without
 a folder, the program compiled is the same exported one, so the results are the same bits.
 """
 
@@ -85,13 +86,20 @@ def _folder() -> Path | None:
 
 
 def _load(path: Path):
+    if not path.is_file():
+        return None
     try:
         return jax.export.deserialize(bytearray(path.read_bytes()))
-    except FileNotFoundError:
-        return None
     except Exception as err:  # a truncated or foreign file: trace again and overwrite it
         warnings.warn(f"{path}: unreadable stored program ({type(err).__name__}); tracing it again", stacklevel=3)
         return None
+
+
+def _store(path: Path, exp) -> None:
+    try:
+        atomic_write_bytes(path, exp.serialize())
+    except OSError as err:  # a read-only or full cache: the run goes on, the next one traces again
+        warnings.warn(f"{path.parent}: cannot store the traced program ({err.strerror or err})", stacklevel=3)
 
 
 def exported(fun, static, *args):
@@ -111,7 +119,7 @@ def exported(fun, static, *args):
             flat = lambda *xs: fun(*jax.tree.unflatten(tree, xs))
             exp = jax.export.export(jax.jit(flat))(*specs)
             if path is not None:
-                atomic_write_bytes(path, exp.serialize())
+                _store(path, exp)
         _EXPORTED[digest] = exp
         return digest, exp
 

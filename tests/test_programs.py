@@ -123,3 +123,16 @@ def test_without_a_folder_nothing_is_written(tmp_path, monkeypatch):
 
 def test_the_folder_sits_beside_the_compilation_cache():
     assert programs._folder() == Path(jax.config.jax_compilation_cache_dir).parent / "programs"
+
+
+def test_a_folder_that_cannot_be_written_warns_and_the_run_goes_on(tmp_path, monkeypatch):
+    blocked = tmp_path / "a file, not a folder"
+    blocked.write_text("")
+    monkeypatch.setattr(programs, "_folder", lambda: blocked / "programs")
+    monkeypatch.setattr(programs, "_EXPORTED", {})
+    monkeypatch.setattr(programs, "_COMPILED", {})
+    fun, _ = _counted()
+    x, p = jnp.linspace(0.0, 3.0, 7), {"a": jnp.asarray(2.0), "b": jnp.arange(7.0)}
+    with pytest.warns(UserWarning, match="cannot store the traced program"):
+        y, _ = programs.compiled(fun, "static", x, p)(x, p)
+    np.testing.assert_array_equal(y["y"], jnp.sin(x) * p["a"] + p["b"])
