@@ -1,6 +1,6 @@
 """Every benchmark in one run, written into benchmarks/RESULTS.md under this machine's heading.
 
-    python benchmarks/run_all.py [--quick] [--only rollout,fit,jacobian,sweep,mjx,memory,distributed,design]
+    python benchmarks/run_all.py [--quick] [--only rollout,fit,jacobian,sweep,mjx,memory,distributed,design,commands]
                                  [--label NAME]
                                  [--results benchmarks/RESULTS.md] [--timeout-s 1800] [--pin-cores N]
                                  [--args NAME="ARGS"]...
@@ -55,7 +55,7 @@ sys.path.insert(0, str(HERE.parent))
 from machine import cpu_name, git_revision  # noqa: E402
 from tdyn import files  # noqa: E402
 
-BENCHMARKS = ("rollout", "fit", "jacobian", "sweep", "mjx", "memory", "distributed", "design")
+BENCHMARKS = ("rollout", "fit", "jacobian", "sweep", "mjx", "memory", "distributed", "design", "commands")
 SECTION = re.compile(r"^<!-- machine: (.+?) -->$", re.M)
 
 
@@ -76,7 +76,7 @@ def commands(quick: bool, platform: str) -> dict[str, list[str]]:
     return {"rollout": ["rollout.py", *q], "fit": ["fit.py", "--no-jacobian", *q],
             "jacobian": ["fit.py", "--no-fit", "--reverse-timeout-s", "120", *q], "sweep": ["sweep.py", *sweep],
             "mjx": ["mjx.py", *q], "memory": ["memory.py", *q], "distributed": ["distributed.py", *q],
-            "design": ["design.py", *q]}
+            "design": ["design.py", *q], "commands": ["commands.py", *(["--repeats", "1"] if quick else [])]}
 
 
 def run_one(argv: list[str], timeout_s: float, cores: list[int] | None = None) -> tuple[str, float, str]:
