@@ -11,12 +11,12 @@ arguments' devices (from the compilation cache when it is warm).
 A stored program's file name is a digest of everything its trace depends on: the `static` object
 the caller traces against (its repr, arrays in full and floats to the last digit), the arguments'
 tree, shapes, dtypes and sharding layouts (device counts, not device ids, so that one program serves
-each device of a sweep), the sources of tdyn, and the versions of jax, jaxlib and numpy with the
-float64 flag. An edited source file is a new digest, so a program is never stale. A missing or
-unreadable file is traced again and rewritten (atomically); a folder that cannot be written warns
-and the run goes on; with no compilation cache set (`jax_compilation_cache_dir`) or in a
-multi-process job, nothing is written. Cold, warm or without
-a folder, the program compiled is the same exported one, so the results are the same bits.
+each device of a sweep), the sources of tdyn and tdyn.identify, and the versions of jax, jaxlib and
+numpy with the float64 flag. An edited source file is a new digest, so a program is never stale. A
+missing or unreadable file is traced again and rewritten (atomically); a folder that cannot be
+written warns and the run goes on; with no compilation cache set (`jax_compilation_cache_dir`) or
+in a multi-process job, nothing is written. Cold, warm or without a folder, the program compiled is
+the same exported one, so the results are the same bits.
 """
 
 from __future__ import annotations
@@ -79,6 +79,7 @@ def _digest(static, tree, specs) -> str:
 
 
 def _folder() -> Path | None:
+    """The programs folder beside the compilation cache; None without one or in a multi-process job."""
     cache = jax.config.jax_compilation_cache_dir
     if cache is None or jax.process_count() > 1:
         return None
