@@ -68,14 +68,15 @@ def report(rows: list[dict]) -> str:
     lines = []
     for name in dict.fromkeys(r["job"] for r in rows):
         lines += ["| job | condition | runs | wall [s] | in the job [s] | target [s] |", "|---|---|---:|---|---|---:|"]
+        walls = {}
         for cond in ("cold", "warm", "compile cache only"):
             got = [r for r in rows if r["job"] == name and r["condition"] == cond]
-            walls = ", ".join(f"{r['wall_s']:.1f}" for r in got)
+            walls[cond] = [r["wall_s"] for r in got]
             jobs = ", ".join(f"{r['job_s']:.1f}" for r in got if r["job_s"] is not None) or "-"
             target = JOBS[name][1].get(cond)
-            lines.append(f"| {name} | {cond} | {len(got)} | {walls} | {jobs} | {target if target else '-'} |")
-        warm = statistics.median(r["wall_s"] for r in rows if r["job"] == name and r["condition"] == "warm")
-        base = statistics.median(r["wall_s"] for r in rows if r["job"] == name and r["condition"] == "compile cache only")
+            lines.append(f"| {name} | {cond} | {len(got)} | {', '.join(f'{w:.1f}' for w in walls[cond])} | {jobs} "
+                         f"| {target if target else '-'} |")
+        warm, base = statistics.median(walls["warm"]), statistics.median(walls["compile cache only"])
         lines.append(f"\n{name}: warm {warm:.1f} s against {base:.1f} s with the compile cache only "
                      f"(median wall): **{base / warm:.2f}x**\n")
     return "\n".join(lines)

@@ -19,7 +19,6 @@ the sensor parameters (offsets, drifts, gain, delay), so they cost nothing extra
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
 import jax
@@ -293,7 +292,6 @@ def jacobian(static: Static, x, arrays: Arrays):
     return J, y
 
 
-@functools.partial(jax.jit, static_argnums=(0, 3))
 def _evaluate_many(static: Static, X, arrays: Arrays, with_jacobian: bool):
     if X.shape[0] == 1:  # one start: no vmap, whose batching of the rollouts' scan costs seconds of tracing
         return jax.tree.map(lambda a: a[None], _evaluate(static, X[0], arrays, with_jacobian))

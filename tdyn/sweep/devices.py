@@ -60,7 +60,8 @@ def executables(plan: Plan, base_on: dict, tmpl_on: dict, rows: int, n_fields: i
 
     devices = list(base_on)
     program = programs.exported(batched(plan), plan, *args(devices[0]))
+    build = lambda d: programs.executable(program, *args(d))
     if len(devices) == 1:
-        return {devices[0]: programs.executable(program, *args(devices[0]))}
+        return {devices[0]: build(devices[0])}
     with ThreadPoolExecutor(len(devices)) as pool:
-        return dict(zip(devices, pool.map(lambda d: programs.executable(program, *args(d)), devices)))
+        return dict(zip(devices, pool.map(build, devices)))
