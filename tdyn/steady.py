@@ -58,30 +58,16 @@ def _jacobian_and_rates(f, z):
     return jax.jacfwd(lambda x: (f(x), f(x)), has_aux=True)(z)
 
 
-def correction_size(f, z):
-    """Relative size of the Newton correction at z, max_i |dz_i| / max(|z_i|, 1), dz = -(df/dz)^-1 f."""
-    J, r = _jacobian_and_rates(f, z)
-    return _relative(z, solve_dense(J, -r))
-
-
 def _rate_norm(z, r):
     """RMS of the rates relative to max(|z|, 1) [1/s]."""
     return jnp.sqrt(jnp.mean((r / jnp.maximum(jnp.abs(z), 1.0)) ** 2))
 
 
-def _trial(f, J, z, dz, t):
-    """(z_t, f(z_t), the simplified correction s_t = -(df/dz)^-1 f(z_t) with df/dz at z, whether s_t
-    shrinks: |s_t| < (1 - t/4) |dz|) at the trial point z_t = z + t dz."""
-    z_t = z + t * dz
-    r_t = f(z_t)
-    s_t = solve_dense(J, -r_t)
-    return z_t, r_t, s_t, jnp.sum(s_t * s_t) < jnp.sum(dz * dz) * (1.0 - t / 4.0) ** 2
-
-
 def solve(f, z0, newton_iterations=NEWTON_ITERATIONS, ptc_iterations=PTC_ITERATIONS, dt0_s=PTC_DT0_S):
     """Root of f from the guess z0: damped Newton, and where it has not converged after
-    `newton_iterations`, pseudo-transient continuation from z0 again. Returns the iterate with the
-    smallest (simplified) Newton correction seen.
+    `newton_iterations`, pseudo-transient continuation from z0 again. Returns (z, size): the iterate
+    with the smallest simplified Newton correction seen, and that correction's relative size
+    max_i |s_i| / max(|z_i|, 1), s = -(df/dz)^-1 f(z) with df/dz at the iterate before.
 
     Newton: z+ = z + t dz, dz = -(df/dz)^-1 f(z), with the longest t in STEP_LENGTHS whose simplified
     correction -(df/dz)^-1 f(z + t dz) shrinks by (1 - t/4) (Deuflhard's natural monotonicity test).
@@ -92,9 +78,10 @@ def solve(f, z0, newton_iterations=NEWTON_ITERATIONS, ptc_iterations=PTC_ITERATI
     where the step lands on a non-finite point. It follows the transient from z0 to the stable steady
     state that a rollout would reach; as f -> 0, dt grows without bound and the step becomes Newton's.
 
-    Both share one loop body (one linearisation per iteration; the trial step lengths one after the
-    other, longest first, only as far as the first that passes, so a full Newton step costs one
-    evaluation of f beside the linearisation), a while_loop that stops each point once its correction
+    Both share one loop body: one linearisation per iteration (it gives f(z) too), then the trial
+    step lengths in an inner while_loop, longest first and only as far as the first that passes, so
+    a full Newton step costs one evaluation of f beside the linearisation, and f is traced twice in
+    all (a traced copy costs compile time). The outer while_loop stops each point once its correction
     is below CONVERGED: under vmap a point's iterates do not depend on the rest of the batch.
     """
     eye = jnp.eye(z0.shape[0])
@@ -102,43 +89,41 @@ def solve(f, z0, newton_iterations=NEWTON_ITERATIONS, ptc_iterations=PTC_ITERATI
     lengths = jnp.asarray(STEP_LENGTHS, z0.dtype)
 
     def body(carry):
-        k, z, ptc, dt, norm, best, best_size = carry
+        k, z, ptc, dt, best, best_size = carry
         J, r = _jacobian_and_rates(f, z)
         dz = solve_dense(jnp.where(ptc, eye / dt, 0.0) - J, r)
-        z_full, r_full, s_full, shrinks = _trial(f, J, z, dz, lengths[0])
 
-        def shorter(c):
+        def trial(c):
             i = c[0] + 1
-            z_t, _, s_t, ok = _trial(f, J, z, dz, lengths[i])
-            return i, z_t, s_t, ok
+            z_t = z + lengths[i] * dz
+            r_t = f(z_t)
+            s_t = solve_dense(J, -r_t)
+            return i, z_t, r_t, s_t, jnp.sum(s_t * s_t) < jnp.sum(dz * dz) * (1.0 - lengths[i] / 4.0) ** 2
 
-        # Newton: the longest step length whose correction shrinks, tried longest first and only as
-        # far as needed (the shortest when none does); the continuation takes the full step (the loop
-        # does not run: z_t, s_t stay the full step's) unless it lands on a non-finite point.
-        _, z_t, s_t, _ = jax.lax.while_loop(lambda c: ~ptc & ~c[3] & (c[0] + 1 < lengths.shape[0]), shorter,
-                                            (0, z_full, s_full, shrinks))
-        norm_new = _rate_norm(z_full, r_full)
-        finite = jnp.isfinite(norm_new) & jnp.all(jnp.isfinite(s_full))
+        # Newton: the longest step length whose correction shrinks (the shortest when none does); the
+        # continuation takes the full step (the first trial only) unless it lands on a non-finite point.
+        more = lambda c: (c[0] < 0) | (~ptc & ~c[4] & (c[0] + 1 < lengths.shape[0]))
+        _, z_t, r_t, s_t, _ = jax.lax.while_loop(more, trial, (-1, z, r, jnp.zeros_like(z), False))
+        norm, norm_new = _rate_norm(z, r), _rate_norm(z_t, r_t)
+        finite = jnp.isfinite(norm_new) & jnp.all(jnp.isfinite(s_t))
         stay = ptc & ~finite
         znew = jnp.where(stay, z, z_t)
         size = jnp.where(stay, jnp.inf, _relative(znew, s_t))
         dt = jnp.where(finite, jnp.minimum(dt * norm / norm_new, 1e12), dt / 10.0)
-        norm = jnp.where(finite, norm_new, norm)
         better = size < best_size
         best, best_size = jnp.where(better, znew, best), jnp.where(better, size, best_size)
         restart = (k + 1 == newton_iterations) & ~(best_size <= CONVERGED)
-        znew = jnp.where(restart, z0, znew)
-        norm = jnp.where(restart, norm0, norm)
-        return k + 1, znew, ptc | restart, jnp.where(restart, dt0_s, dt), norm, best, best_size
+        return (k + 1, jnp.where(restart, z0, znew), ptc | restart, jnp.where(restart, dt0_s, dt), best,
+                best_size)
 
     def cond(carry):
         k, *_, best_size = carry
         return (k < total) & ~(best_size <= CONVERGED)
 
-    inf = jnp.asarray(jnp.inf, z0.dtype)
-    norm0 = _rate_norm(z0, f(z0))
-    init = (0, z0, jnp.asarray(newton_iterations == 0), jnp.asarray(dt0_s, z0.dtype), norm0, z0, inf)
-    return jax.lax.while_loop(cond, body, init)[5]
+    init = (0, z0, jnp.asarray(newton_iterations == 0), jnp.asarray(dt0_s, z0.dtype), z0,
+            jnp.asarray(jnp.inf, z0.dtype))
+    _, _, _, _, best, best_size = jax.lax.while_loop(cond, body, init)
+    return best, best_size
 
 
 def _tangent_solve(g, y):
@@ -183,10 +168,10 @@ def problem(params: VehicleParams, inputs: Inputs):
 
 def _steady(params: VehicleParams, inputs: Inputs):
     f, z0, unravel, pose = problem(params, inputs)
-    z = jax.lax.custom_root(f, z0, solve, _tangent_solve)
+    z, residual = jax.lax.custom_root(f, z0, solve, _tangent_solve, has_aux=True)
     state = State(pose=pose, dyn=unravel(z))
     _, _, outputs = derivative(params, state, inputs)
-    residual = jax.lax.stop_gradient(correction_size(f, z))
+    residual = jax.lax.stop_gradient(residual)
     converged = (residual < ACCEPTED).astype(residual.dtype)
     return state, {**outputs, "steady_residual": residual, "steady_converged": converged}
 
@@ -194,8 +179,10 @@ def _steady(params: VehicleParams, inputs: Inputs):
 steady_state = jax.jit(_steady)
 steady_state.__doc__ = """Steady operating point for constant inputs (one instant, no time axis).
 
-Returns (state, outputs): outputs as logged by a rollout, plus "steady_residual", the size of a
-further Newton correction relative to each state (max_i |dz_i| / max(|z_i|, 1)), and
-"steady_converged", 1.0 where that is below ACCEPTED (1e-9), else 0.0: callers test the flag, not the
-residual. Differentiable in params by the implicit-function theorem.
+Returns (state, outputs): outputs as logged by a rollout, plus "steady_residual", the size of the
+simplified Newton correction at the returned state relative to each state (max_i |s_i| /
+max(|z_i|, 1), s = -(df/dz)^-1 f(z) with df/dz at the iterate before it: the exact correction to
+first order near a root), and "steady_converged", 1.0 where that is below ACCEPTED (1e-9), else
+0.0: callers test the flag, not the residual. Differentiable in params by the implicit-function
+theorem.
 """

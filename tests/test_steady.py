@@ -230,8 +230,10 @@ def test_pseudo_transient_continuation_finds_the_root_newton_finds_on_the_refere
     """Both solvers of tdyn.steady reach the same root where Newton converges (the reference)."""
     state, _ = tdyn.steady_state(REF, U)
     f, z0, _, _ = steady.problem(REF, U)
-    z = jax.jit(lambda z0: steady.solve(f, z0, newton_iterations=0))(z0)
-    assert float(steady.correction_size(f, z)) < 1e-9
+    z, size = jax.jit(lambda z0: steady.solve(f, z0, newton_iterations=0))(z0)
+    assert float(size) < 1e-9
+    exact = np.linalg.solve(np.asarray(jax.jacfwd(f)(z)), -np.asarray(f(z)))  # the exact Newton correction at z
+    assert np.max(np.abs(exact) / np.maximum(np.abs(np.asarray(z)), 1.0)) < 1e-9
     np.testing.assert_allclose(np.asarray(z), np.asarray(ravel_pytree(state.dyn)[0]), rtol=1e-8, atol=1e-10)
 
 
