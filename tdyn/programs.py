@@ -6,7 +6,10 @@ program took 3.7 s to trace and 0.4 s to lower, a steady sweep's chunk program 2
 against 1.0-1.4 s to load the executable. `exported` traces a function once, serialises the program
 with jax.export (StableHLO) into a `programs` folder beside the compilation cache, and a later
 process deserialises it instead of tracing. `executable` compiles an exported program for the
-arguments' devices (from the compilation cache when it is warm).
+arguments' devices (from the compilation cache when it is warm). `executables` compiles one for
+each of several devices (a sweep's): it compiles once, for the first device, and loads the machine
+code onto the others (on a 2-core machine two compiles side by side took 2.4 times as long as one);
+the compiled program is kept in the folder too, so a later process loads it onto every device.
 
 A stored program's file name is a digest of everything its trace depends on: the `static` object
 the caller traces against (its repr, arrays in full and floats to the last digit), the arguments'
@@ -16,7 +19,9 @@ numpy with the float64 flag. An edited source file is a new digest, so a program
 missing or unreadable file is traced again and rewritten (atomically); a folder that cannot be
 written warns and the run goes on; with no compilation cache set (`jax_compilation_cache_dir`) or
 in a multi-process job, nothing is written. Cold, warm or without a folder, the program compiled is
-the same exported one, so the results are the same bits.
+the same exported one, so the results are the same bits. A compiled program's file adds to that
+digest the XLA flags, the platform and the CPU (model and feature flags) it was compiled for; it
+is machine code, loaded as such, like the files of JAX's own cache.
 """
 
 from __future__ import annotations
@@ -24,20 +29,29 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib.util
+import io
+import os
+import pickle
+import platform
 import sys
 import threading
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
 import jaxlib
 import numpy as np
+from jax.experimental import serialize_executable
+from jaxlib import xla_client
 
 from tdyn.files import atomic_write_bytes
 
 FORMAT = 1  # bump when the key or the file's layout changes
 _EXPORTED: dict = {}  # digest -> jax.export.Exported, for this process
-_COMPILED: dict = {}  # (digest, the arguments' shardings) -> compiled program
+_COMPILED: dict = {}  # (digest, shardings) -> (compiled program, compiled here); (digest, devices, trees) -> per device
+CACHE_ASKED = "/jax/compilation_cache/compile_requests_use_cache"  # jax.monitoring events of the persistent cache
+CACHE_HIT = "/jax/compilation_cache/cache_hits"
 _LOCK = threading.Lock()
 
 
@@ -96,9 +110,9 @@ def _load(path: Path):
         return None
 
 
-def _store(path: Path, exp) -> None:
+def _store(path: Path, data: bytes) -> None:
     try:
-        atomic_write_bytes(path, exp.serialize())
+        atomic_write_bytes(path, data)
     except OSError as err:  # a read-only or full cache: the run goes on, the next one traces again
         warnings.warn(f"{path.parent}: cannot store the traced program ({err.strerror or err})", stacklevel=3)
 
@@ -120,22 +134,110 @@ def exported(fun, static, *args):
             flat = lambda *xs: fun(*jax.tree.unflatten(tree, xs))
             exp = jax.export.export(jax.jit(flat))(*specs)
             if path is not None:
-                _store(path, exp)
+                _store(path, exp.serialize())
         _EXPORTED[digest] = exp
         return digest, exp
 
 
-def executable(program, *args):
-    """The exported program (`exported`'s pair) compiled for args (pytrees of arrays or
-    jax.ShapeDtypeStruct, placed on their devices): a function of pytrees like args."""
+class _Relocating(pickle.Unpickler):
+    """Reads jax.experimental.serialize_executable's payload of a single-device program onto a given
+    device: the executable is deserialised with that device's assignment, and every device the
+    payload names is that device."""
+
+    def __init__(self, payload: bytes, device):
+        super().__init__(io.BytesIO(payload))
+        self.device = device
+
+    def persistent_load(self, pid):
+        kind = pid[0]
+        if kind == "exec":
+            options = xla_client.CompileOptions()
+            options.device_assignment = xla_client.DeviceAssignment.create(np.array([[self.device.id]]))
+            return self.device.client.deserialize_executable(pid[1], xla_client.DeviceList((self.device,)), options)
+        if kind == "device":
+            return self.device
+        if kind == "client":
+            return self.device.client
+        raise pickle.UnpicklingError(f"unknown persistent id {kind!r}")
+
+
+@functools.cache
+def _machine() -> str:
+    """What a compiled program depends on beyond its digest: the XLA flags, the platform and the CPU."""
+    cpu = Path("/proc/cpuinfo")
+    lines = cpu.read_text().splitlines() if cpu.is_file() else []
+    features = sorted({line for line in lines if line.startswith(("model name", "flags"))})
+    return hashlib.sha256(repr([os.environ.get("XLA_FLAGS", ""), jax.devices()[0].client.platform_version,
+                                platform.machine(), platform.processor(), features]).encode()).hexdigest()[:16]
+
+
+def _serialized(run):
+    """A freshly compiled program's (machine code, tree of its arguments, tree of its results) and
+    their bytes, or (None, None) where this JAX cannot serialise it."""
+    try:
+        stored = serialize_executable.serialize(run)
+        return stored, pickle.dumps(stored)
+    except Exception:  # noqa: BLE001 (a JAX without it): each device compiles instead
+        return None, None
+
+
+def _read_compiled(path: Path | None):
+    """The stored compiled program of `_serialized`, or None: no file, or an unreadable one (the next
+    compile made here rewrites it)."""
+    if path is None or not path.is_file():
+        return None
+    try:
+        return pickle.loads(path.read_bytes())
+    except Exception:  # noqa: BLE001 (a truncated or foreign file)
+        return None
+
+
+def _relocated(stored, device):
+    """The compiled single-device program of `_serialized` loaded onto device, its machine code
+    reused (a tenth of a compile; the same instructions, so the same bits), or None where this JAX
+    does not read it. Only from a fresh compile: a program loaded from JAX's compilation cache
+    serialises without its code (jaxlib 0.10: moved, it fails when it runs or returns other values;
+    tests/test_programs.py), hence a store of its own."""
+    try:
+        payload, in_tree, out_tree = stored
+        unloaded, args_info, no_kwargs = _Relocating(payload, device).load()
+        return jax.stages.Compiled(unloaded.load(), [], in_tree.unflatten(args_info), out_tree, no_kwargs=no_kwargs)
+    except Exception:  # noqa: BLE001 (a JAX-internal change): compile instead
+        return None
+
+
+def _compiled_here(lowered):
+    """(lowered.compile(), whether XLA compiled it in this process): True where JAX's persistent
+    compilation cache was asked and missed, or is not configured and was not asked; False where it
+    hit, and where it is configured but the events that tell (jax.monitoring, this thread's) did not
+    come."""
+    events, thread = set(), threading.get_ident()
+
+    def listen(event, **_):
+        if threading.get_ident() == thread:
+            events.add(event)
+
+    jax.monitoring.register_event_listener(listen)
+    try:
+        run = lowered.compile()
+    finally:
+        jax.monitoring.unregister_event_listener(listen)
+    configured = jax.config.jax_enable_compilation_cache and jax.config.jax_compilation_cache_dir is not None
+    asked, hit = CACHE_ASKED in events, CACHE_HIT in events
+    return run, (asked and not hit) or not (configured or asked or hit)
+
+
+def _compile(program, specs):
+    """(the exported program compiled for specs, whether XLA compiled it in this process), memoised;
+    from the compilation cache when it is warm."""
     digest, exp = program
-    leaves, tree = jax.tree.flatten(args)
-    specs = _specs(leaves)
     key = (digest, tuple(s.sharding for s in specs))
     if key not in _COMPILED:
-        _COMPILED[key] = jax.jit(exp.call).lower(*specs).compile()
-    run = _COMPILED[key]
+        _COMPILED[key] = _compiled_here(jax.jit(exp.call).lower(*specs))
+    return _COMPILED[key]
 
+
+def _checked(run, tree):
     def call(*xs):
         values, got = jax.tree.flatten(xs)
         if got != tree:
@@ -143,6 +245,56 @@ def executable(program, *args):
         return run(*values)
 
     return call
+
+
+def executable(program, *args):
+    """The exported program (`exported`'s pair) compiled for args (pytrees of arrays or
+    jax.ShapeDtypeStruct, placed on their devices): a function of pytrees like args."""
+    leaves, tree = jax.tree.flatten(args)
+    return _checked(_compile(program, _specs(leaves))[0], tree)
+
+
+def _per_device(program, specs: list, devices: list) -> list:
+    """The program for each device's specs: the compiled program kept in the programs folder beside
+    the traced one, loaded onto the devices side by side in threads (`_relocated`). Without it, the
+    first device's program is compiled, and where XLA compiled it here (not loaded from JAX's cache,
+    whose programs serialise without their machine code) it is stored and moved to the others; a
+    device it cannot be moved to compiles its own, and the first such compile made here is stored."""
+    folder = _folder()
+    path = None if folder is None else folder / f"{program[0]}-{_machine()}.compiled"
+    stored = _read_compiled(path)
+    missing = stored is None
+
+    def compile_(i):
+        nonlocal stored, missing
+        run, here = _compile(program, specs[i])
+        if missing and here:
+            serialised, data = _serialized(run)
+            with _LOCK:
+                if missing and serialised is not None:
+                    stored, missing = serialised, False
+                    if path is not None:
+                        _store(path, data)
+        return run
+
+    def load(i):
+        moved = None if stored is None else _relocated(stored, devices[i])
+        return moved if moved is not None else compile_(i)
+
+    first = [] if stored is not None else [compile_(0)]
+    with ThreadPoolExecutor(len(devices)) as pool:
+        return first + list(pool.map(load, range(len(first), len(devices))))
+
+
+def executables(program, args_by_device: dict) -> dict:
+    """{device: `executable` of the program for args_by_device[device]}, for arguments placed on that
+    one device: compiled once and loaded onto every device (`_per_device`), memoised."""
+    devices = list(args_by_device)
+    flat = [jax.tree.flatten(args_by_device[d]) for d in devices]
+    key = (program[0], tuple(devices), tuple(tree for _, tree in flat))
+    if key not in _COMPILED:
+        _COMPILED[key] = _per_device(program, [_specs(leaves) for leaves, _ in flat], devices)
+    return {d: _checked(run, tree) for d, run, (_, tree) in zip(devices, _COMPILED[key], flat)}
 
 
 def compiled(fun, static, *args):

@@ -1,7 +1,11 @@
 """Traced programs kept on disk (tdyn.programs, docs/model.md section 5): a warm process loads the
 program instead of tracing it, gets the same bits, and never takes a program traced for other
-arguments, another static configuration or other sources."""
+arguments, another static configuration or other sources; a program for several devices compiles
+once and is moved to the others with the bits of its own compile."""
 
+import os
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -136,3 +140,67 @@ def test_a_folder_that_cannot_be_written_warns_and_the_run_goes_on(tmp_path, mon
     with pytest.warns(UserWarning, match="cannot store the traced program"):
         y, _ = programs.compiled(fun, "static", x, p)(x, p)
     np.testing.assert_array_equal(y["y"], jnp.sin(x) * p["a"] + p["b"])
+
+
+RELOCATION = r"""
+import os, sys
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+from pathlib import Path
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+from tdyn import programs
+
+folder = Path(sys.argv[1]) / "programs"
+programs._folder = lambda: folder
+jax.config.update("jax_compilation_cache_dir", str(folder.parent / "jax"))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+compiles = []
+_compile = programs._compile
+programs._compile = lambda program, specs: compiles.append(specs) or _compile(program, specs)
+
+def fun(x, p):
+    y = jax.lax.while_loop(lambda c: c[0] < 20, lambda c: (c[0] + 1, jnp.sin(c[1]) * p["a"] + p["b"]), (0, x))[1]
+    return {"y": y}, jnp.cumsum(x)
+
+devices = jax.devices()
+data = {d: (jax.device_put(jnp.linspace(0.0, 3.0 + d.id, 64), d), jax.device_put({"a": 2.0, "b": jnp.arange(64.0)}, d))
+        for d in devices}
+direct = {d: jax.jit(fun)(*data[d]) for d in devices}
+
+def run(case):
+    programs._EXPORTED.clear()
+    programs._COMPILED.clear()
+    compiles.clear()
+    runs = programs.executables(programs.exported(fun, "static", *data[devices[0]]), data)
+    for d in devices:
+        out = runs[d](*data[d])
+        assert all(a.devices() == {d} for a in jax.tree.leaves(out)), case
+        for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(direct[d])):
+            np.testing.assert_array_equal(a, b, err_msg=case)
+    return len(compiles)
+
+assert run("cold") == 1  # compiled for the first device, moved to the second
+(stored,) = folder.glob("*.compiled")
+assert run("warm") == 0  # both devices load the stored program
+stored.unlink()  # JAX's cache holds the first device's program, which serialises without its code
+assert run("deleted") == 2 and stored.is_file()  # the second device's compile is stored instead
+assert run("warm again") == 0
+stored.write_bytes(stored.read_bytes()[:1000])  # a write cut short; both programs in JAX's cache
+assert run("unreadable") == 2
+programs._relocated = lambda stored, device: None  # a JAX that cannot move a program
+assert run("no move") == 2
+print("ok")
+"""
+
+
+def test_a_program_compiles_once_for_all_devices_and_each_gets_the_bits_of_its_own_compile(tmp_path):
+    """tdyn.programs.executables on two CPU devices: compiled once and moved to the other device (and
+    loaded onto both in a later process, from the programs folder), with the results of a program
+    compiled for each device. Without the stored program while JAX's compilation cache holds the
+    first device's, the other device's compile is stored; an unreadable stored program, or a JAX
+    that cannot move one, has each device compile (or load) its own."""
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    run = subprocess.run([sys.executable, "-c", RELOCATION, str(tmp_path)], capture_output=True, text=True,
+                         timeout=300, env=env, cwd=Path(__file__).resolve().parents[1])
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert run.stdout.strip() == "ok"

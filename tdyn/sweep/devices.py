@@ -9,13 +9,11 @@ parts with the same single-device program, so the table does not depend on the d
 count: each point's arithmetic is independent of the others', and the part size is the same on any
 number of devices, while a partitioned (SPMD: jit or shard_map over a mesh) program was measured to
 differ from the single-device one in the last bit. Other chunk sizes agree to rounding (the last bit
-of a derivative may differ). The chunk program is traced once and kept on disk (tdyn.programs); the
-per-device programs compile side by side, and stay cached for the process.
+of a derivative may differ). The chunk program is traced once and kept on disk, compiled once for
+the first device and moved to the others (tdyn.programs), and stays cached for the process.
 """
 
 from __future__ import annotations
-
-from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
@@ -49,8 +47,8 @@ def local(devices: list) -> list:
 
 def executables(plan: Plan, base_on: dict, tmpl_on: dict, rows: int, n_fields: int) -> dict:
     """{device: compiled chunk function for a shard of rows points}: one single-device program,
-    traced once (and kept on disk, tdyn.programs), compiled for each device side by side in threads
-    (the compiler releases the GIL)."""
+    traced once (and kept on disk) and compiled once, for the first device, then moved to the others
+    (tdyn.programs.executables)."""
     f = jnp.result_type(float)
 
     def args(d):
@@ -59,9 +57,5 @@ def executables(plan: Plan, base_on: dict, tmpl_on: dict, rows: int, n_fields: i
                 jax.ShapeDtypeStruct((rows,), f, sharding=sd))
 
     devices = list(base_on)
-    program = programs.exported(batched(plan), plan, *args(devices[0]))
-    build = lambda d: programs.executable(program, *args(d))
-    if len(devices) == 1:
-        return {devices[0]: build(devices[0])}
-    with ThreadPoolExecutor(len(devices)) as pool:
-        return dict(zip(devices, pool.map(build, devices)))
+    return programs.executables(programs.exported(batched(plan), plan, *args(devices[0])),
+                                {d: args(d) for d in devices})
