@@ -8,8 +8,8 @@ correction shrinks), in a while_loop that stops each point once converged (jit/v
 it has not converged (a no-spin release or strong wind-up between the guess and the root can send it
 astray), the root is sought again from the guess by pseudo-transient continuation, which follows the
 physical transient to the stable steady state a rollout would reach. Derivatives of the root with
-respect to the parameters come from the implicit-function theorem via `jax.lax.custom_root`, not
-from unrolling the iterations:  dz*/dp = -(df/dz)^-1 df/dp.
+respect to the parameters come from the implicit-function theorem (a `jax.custom_jvp`), not from
+unrolling the iterations:  dz*/dp = -(df/dz)^-1 df/dp.
 
 A steady state needs a drive that fixes the speed: the "speed" source and the hydrostatic drive (its
 pump flow) do; a prescribed motor torque on hard ground does not (the speed then grows or falls
@@ -126,15 +126,6 @@ def solve(f, z0, newton_iterations=NEWTON_ITERATIONS, ptc_iterations=PTC_ITERATI
     return best, best_size
 
 
-def _tangent_solve(g, y):
-    """Solve the linear system g(x) = y of the implicit-function theorem, (df/dz) x = y, by the same
-    dense solve as the Newton steps (simulate.solve_dense). A custom_linear_solve, so reverse mode
-    transposes it as the solve with the transposed matrix."""
-    J = jax.jacfwd(g)(jnp.zeros_like(y))
-    return jax.lax.custom_linear_solve(g, y, solve=lambda _, b: solve_dense(J, b),
-                                       transpose_solve=lambda _, b: solve_dense(J.T, b))
-
-
 def guess(params: VehicleParams, inputs: Inputs) -> State:
     """The starting point of the solve: the drive source's own guess at the load torque of the motion
     resistance (at the static loads, with the compaction of soft soil) and the grade, rolling at the
@@ -166,9 +157,35 @@ def problem(params: VehicleParams, inputs: Inputs):
     return _flat_rates(params, start.pose, unravel, inputs), z0, unravel, start.pose
 
 
+@jax.custom_jvp
+def _root(params: VehicleParams, inputs: Inputs):
+    """(z*, the residual): the solve from the guess (`problem`). Its derivatives are those of the
+    root (`_root_jvp`), not of the iterations."""
+    f, z0, _, _ = problem(params, inputs)
+    return solve(f, z0)
+
+
+@_root.defjvp
+def _root_jvp(primals, tangents):
+    """The implicit-function theorem at the root z*: (df/dz) dz = -(df/dp dp + df/du du), solved by
+    the dense solve of the Newton steps (simulate.solve_dense) in a custom_linear_solve, so that
+    reverse mode transposes it as the solve with the transposed matrix. A custom_jvp, not
+    lax.custom_root: the rule is traced only where the root is differentiated (custom_root traces
+    its tangent solve in every program, 0.8 s of the steady sweep's 2.1 s trace)."""
+    (params, inputs), (dp, du) = primals, tangents
+    z, residual = _root(params, inputs)
+    rates = lambda p, u, x: problem(p, u)[0](x)
+    _, rhs = jax.jvp(lambda p, u: rates(p, u, z), (params, inputs), (dp, du))
+    matvec = lambda x: jax.jvp(lambda y: rates(params, inputs, y), (z,), (x,))[1]
+    J = jax.jacfwd(lambda y: rates(params, inputs, y))(z)
+    dz = jax.lax.custom_linear_solve(matvec, -rhs, solve=lambda _, b: solve_dense(J, b),
+                                     transpose_solve=lambda _, b: solve_dense(J.T, b))
+    return (z, residual), (dz, jnp.zeros_like(residual))
+
+
 def _steady(params: VehicleParams, inputs: Inputs):
-    f, z0, unravel, pose = problem(params, inputs)
-    z, residual = jax.lax.custom_root(f, z0, solve, _tangent_solve, has_aux=True)
+    _, _, unravel, pose = problem(params, inputs)
+    z, residual = _root(params, inputs)
     state = State(pose=pose, dyn=unravel(z))
     _, _, outputs = derivative(params, state, inputs)
     residual = jax.lax.stop_gradient(residual)

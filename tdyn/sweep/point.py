@@ -10,7 +10,7 @@
   (docs/model.md section 3.6) at `distance_m` of path (or at the end of the run) and the path covered;
   steering runs report the end of the steady circle of the steering cycle.
 With `grad`, `jax.jacfwd` of the point function: forward mode through the rollout, implicit-function
-derivatives through the steady state (custom_root).
+derivatives through the steady state (tdyn.steady's custom_jvp).
 """
 
 from __future__ import annotations
