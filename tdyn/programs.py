@@ -7,9 +7,10 @@ against 1.0-1.4 s to load the executable. `exported` traces a function once, ser
 with jax.export (StableHLO) into a `programs` folder beside the compilation cache, and a later
 process deserialises it instead of tracing. `executable` compiles an exported program for the
 arguments' devices (from the compilation cache when it is warm). `executables` compiles one for
-each of several devices (a sweep's): it compiles once, for the first device, and loads the machine
-code onto the others (on a 2-core machine two compiles side by side took 2.4 times as long as one);
-the compiled program is kept in the folder too, so a later process loads it onto every device.
+each of several CPU devices (a sweep's): it compiles once, for the first device, and loads the
+machine code onto the others (on a 2-core machine two compiles side by side took 2.4 times as long
+as one); the compiled program is kept in the folder too, so a later process loads it onto every
+device.
 
 A stored program's file name is a digest of everything its trace depends on: the `static` object
 the caller traces against (its repr, arrays in full and floats to the last digit), the arguments'
@@ -259,7 +260,12 @@ def _per_device(program, specs: list, devices: list) -> list:
     the traced one, loaded onto the devices side by side in threads (`_relocated`). Without it, the
     first device's program is compiled, and where XLA compiled it here (not loaded from JAX's cache,
     whose programs serialise without their machine code) it is stored and moved to the others; a
-    device it cannot be moved to compiles its own, and the first such compile made here is stored."""
+    device it cannot be moved to compiles its own, and the first such compile made here is stored.
+    CPU devices only, where it was measured (they share the cores the compiles run on); other
+    devices each compile their own, side by side."""
+    if any(d.platform != "cpu" for d in devices):  # measured on CPU devices only: each compiles its own
+        with ThreadPoolExecutor(len(devices)) as pool:
+            return list(pool.map(lambda i: _compile(program, specs[i])[0], range(len(devices))))
     folder = _folder()
     path = None if folder is None else folder / f"{program[0]}-{_machine()}.compiled"
     stored = _read_compiled(path)
