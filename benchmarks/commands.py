@@ -7,10 +7,12 @@
   ground.K_m=0.008:0.03:100` (10^4 steady points, the file's hydrostatic drive; target 8 s).
 
 Each job runs in its own subprocess with HOME set to a fresh folder, so its caches
-(`~/.cache/tdyn/jax`, the compiled programs; `~/.cache/tdyn/programs`, the traced ones) start empty:
-once cold, then --repeats times each, alternating, "warm" (both caches as the runs before left them)
-and the baseline "compile cache only" (the traced programs deleted first: each process traces its
-programs again, as tdyn did before it kept them, tdyn/programs.py). Wall time is the whole process,
+(`~/.cache/tdyn/jax`, the compiled programs; `~/.cache/tdyn/programs`, the traced ones and the
+sweep's compiled per-device program) start empty: once cold, then --repeats times each, alternating,
+"warm" (both caches as the runs before left them) and the baseline "compile cache only" (the
+programs folder deleted first: each process traces its programs again, as tdyn did before it kept
+them, tdyn/programs.py; the first such sweep also compiles for its second device, whose program the
+cold run moved there instead of compiling it). Wall time is the whole process,
 imports included; "in the job" is the time the job prints ("done in"). The ratio is the median
 baseline over the median warm time, from the same run. Timings are wall clock on a machine that may
 be shared: the load average is printed before and after.
