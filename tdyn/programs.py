@@ -111,11 +111,11 @@ def _load(path: Path):
         return None
 
 
-def _store(path: Path, data: bytes) -> None:
+def _store(path: Path, data: bytes, what: str) -> None:
     try:
         atomic_write_bytes(path, data)
-    except OSError as err:  # a read-only or full cache: the run goes on, the next one traces again
-        warnings.warn(f"{path.parent}: cannot store the traced program ({err.strerror or err})", stacklevel=3)
+    except OSError as err:  # a read-only or full cache: the run goes on, the next one makes it again
+        warnings.warn(f"{path.parent}: cannot store the {what} program ({err.strerror or err})", stacklevel=3)
 
 
 def exported(fun, static, *args):
@@ -135,7 +135,7 @@ def exported(fun, static, *args):
             flat = lambda *xs: fun(*jax.tree.unflatten(tree, xs))
             exp = jax.export.export(jax.jit(flat))(*specs)
             if path is not None:
-                _store(path, exp.serialize())
+                _store(path, exp.serialize(), "traced")
         _EXPORTED[digest] = exp
         return digest, exp
 
@@ -280,7 +280,7 @@ def _per_device(program, specs: list, devices: list) -> list:
                 if missing and serialised is not None:
                     stored, missing = serialised, False
                     if path is not None:
-                        _store(path, data)
+                        _store(path, data, "compiled")
         return run
 
     def load(i):

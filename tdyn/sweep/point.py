@@ -15,7 +15,6 @@ derivatives through the steady state (tdyn.steady's custom_jvp).
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import jax
@@ -107,10 +106,10 @@ def _value_and_jacfwd(f, x):
     return val, tang
 
 
-@functools.lru_cache(maxsize=None)
 def batched(plan: Plan):
-    """The jitted chunk function: the point function vmapped over the points of a chunk; returns
-    (values [C, K], Jacobians [C, K, F], empty without grad)."""
+    """The chunk function: the point function vmapped over the points of a chunk; returns
+    (values [C, K], Jacobians [C, K, F], empty without grad). tdyn.sweep.devices traces, stores and
+    compiles it (tdyn.programs)."""
 
     def one(base, template, x, four_ws):
         f = lambda z: values(plan, base, template, z, four_ws)
@@ -119,7 +118,7 @@ def batched(plan: Plan):
         v = f(x)
         return v, jnp.zeros(v.shape + (0,), v.dtype)
 
-    return jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0)))
+    return jax.vmap(one, in_axes=(None, None, 0, 0))
 
 
 def template(kind: str, dt_s: float, duration_s: float):
