@@ -12,7 +12,10 @@ sweep's compiled per-device program) start empty: once cold, then --repeats time
 "warm" (both caches as the runs before left them) and the baseline "compile cache only" (the
 programs folder deleted first: each process traces its programs again, as tdyn did before it kept
 them, tdyn/programs.py; the first such sweep also compiles for its second device, whose program the
-cold run moved there instead of compiling it). Wall time is the whole process,
+cold run moved there instead of compiling it). The fit then runs "another campaign" --repeats
+times: the shipped campaign with the last 40 k samples (0.4 k s) of every run cut, k = 1, 2, ...,
+each new to the caches, of a similar size: its grid falls in the shipped campaign's shape bucket
+(docs/model.md section 6.2), so it runs the programs the runs before compiled. Wall time is the whole process,
 imports included; "in the job" is the time the job prints ("done in"). The ratio is the median
 baseline over the median warm time, from the same run. Timings are wall clock on a machine that may
 be shared: the load average is printed before and after.
@@ -54,6 +57,22 @@ def run(args: list[str], home: Path, out: Path) -> dict:
     return {"wall_s": wall, "job_s": float(inside.group(1)) if inside else None}
 
 
+CAMPAIGN = ROOT / "data" / "ewh35" / "campaign"
+CUT_SAMPLES = 40  # per repeat, from the end of every run of "another campaign"
+
+
+def another_campaign(scratch: Path, cut: int) -> Path:
+    """The shipped campaign with the last `cut` samples of every run's log dropped, beside a copy of
+    its vehicle file (the dataset names it as ../vehicle.toml)."""
+    folder = scratch / f"cut-{cut}" / CAMPAIGN.name
+    shutil.copytree(CAMPAIGN, folder)
+    shutil.copy(CAMPAIGN.parent / "vehicle.toml", folder.parent / "vehicle.toml")
+    for log in folder.glob("*.csv"):
+        lines = log.read_text().splitlines()
+        log.write_text("\n".join(lines[:-cut]) + "\n")
+    return folder
+
+
 def measure(name: str, repeats: int, scratch: Path) -> list[dict]:
     args, _ = JOBS[name]
     home, out = scratch / f"home-{name}", scratch / f"out-{name}"
@@ -63,6 +82,11 @@ def measure(name: str, repeats: int, scratch: Path) -> list[dict]:
         rows.append({"job": name, "condition": "warm", **run(args, home, out)})
         shutil.rmtree(home / ".cache" / "tdyn" / "programs", ignore_errors=True)
         rows.append({"job": name, "condition": "compile cache only", **run(args, home, out)})
+    if name == "fit":
+        for k in range(1, repeats + 1):
+            folder = another_campaign(scratch, CUT_SAMPLES * k)
+            rows.append({"job": name, "condition": "another campaign",
+                         **run(["fit", str(folder), *args[2:]], home, out)})
     return rows
 
 
@@ -71,8 +95,10 @@ def report(rows: list[dict]) -> str:
     for name in dict.fromkeys(r["job"] for r in rows):
         lines += ["| job | condition | runs | wall [s] | in the job [s] | target [s] |", "|---|---|---:|---|---|---:|"]
         walls = {}
-        for cond in ("cold", "warm", "compile cache only"):
+        for cond in ("cold", "warm", "compile cache only", "another campaign"):
             got = [r for r in rows if r["job"] == name and r["condition"] == cond]
+            if not got:
+                continue
             walls[cond] = [r["wall_s"] for r in got]
             jobs = ", ".join(f"{r['job_s']:.1f}" for r in got if r["job_s"] is not None) or "-"
             target = JOBS[name][1].get(cond)

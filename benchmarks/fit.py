@@ -303,7 +303,7 @@ def jacobian_functions(problem, x0):
 
     P = problem.n_phys
     static = problem.static
-    rest = jnp.asarray(x0[P:])
+    rest = problem.expand(x0)[P:]
 
     def r_of_u(u, arrays):
         return residuals._evaluate(static, jnp.concatenate([u, rest]), arrays, with_jacobian=False)[0]
@@ -373,14 +373,12 @@ def worker_jacobian(args, problem, X0) -> dict:
 
 def truncated(problem, steps: int):
     """The problem on the first `steps` samples of every run (time series; steady problems as they are)."""
-    from tdyn.identify.residuals import Arrays
-
     if problem.static.steady or steps is None or steps >= problem.arrays.data.shape[-1]:
         return problem
     a = problem.arrays
-    arrays = Arrays(a.params, jax.tree.map(lambda v: v[:, :steps], a.inputs), a.cond_value, a.cond_active,
-                    a.data[..., :steps], a.mask[..., :steps])
-    return dataclasses.replace(problem, arrays=arrays, t=problem.t[:steps])
+    arrays = dataclasses.replace(a, inputs=jax.tree.map(lambda v: v[:, :steps], a.inputs), data=a.data[..., :steps],
+                                 mask=a.mask[..., :steps])
+    return dataclasses.replace(problem, arrays=arrays, t=problem.t[:steps], n_steps=min(problem.n_steps, steps))
 
 
 def worker_reverse(args, problem, X0) -> dict:

@@ -82,7 +82,7 @@ def prepare(folder, config: FitConfig):
             raise parameters.FreeError(f"{bekker[0]}: a Bekker field, but the vehicle's ground.type is 'hard'", "free")
     model = sensor_model(ds, config)
     _check_memory(ds, params, free, config, model)
-    problem = residuals.build(ds, params, free, model, config.huber, config.dt_s, config.backend)
+    problem = residuals.build(ds, params, free, model, config.huber, config.dt_s, config.backend, buckets=True)
     X0 = problem.x0(parameters.multistart(free, params, config.multistart))
     return problem, X0
 
@@ -101,8 +101,9 @@ def _check_memory(ds, params, free, config: FitConfig, model) -> None:
     dt = residuals.simulation_dt(ds, params, config.dt_s)
     N = dataset.steps(ds, dt)
     R, C, S = len(ds.runs), len(ds.targets), config.multistart
-    K = len(free) + len(model.names(range(R)))
-    floats = R * N * (limits.INPUT_FLOATS + 2 * C) + FIT_COPIES * S * C * R * N * (len(free) + 1 + K)
+    n, r = residuals.bucket(N, residuals.STEPS_PER_OCTAVE), residuals.bucket(R, residuals.RUNS_PER_OCTAVE)  # padded
+    K = len(free) + len(model.names(range(r)))
+    floats = r * n * (limits.INPUT_FLOATS + 2 * C) + FIT_COPIES * S * C * r * n * (len(free) + 1 + K)
     longest = max(ds.runs, key=lambda r: r.duration_s)
     limits.check(floats * limits.FLOAT, f"{ds.root}: {R} runs on a {N:.3g}-step grid (dt = {dt:g} s; run "
                                         f"{longest.id!r} lasts {longest.duration_s:g} s), {S} start(s),")
@@ -168,7 +169,7 @@ def write_result(problem, X0, config: FitConfig, work: Path, state, best_lineari
                              np.asarray(parameters.to_theta(problem.static.free, X0[:, :P])), same,
                              time.perf_counter() - t0, "fitted_vehicle.toml", theta)
     result["residual_rms_Nm"] = report.residual_rms(tr)
-    result["adequacy"] = adequacy.diagnose(tr, problem.static.sigma)
+    result["adequacy"] = adequacy.diagnose(tr, problem.sigma)
     if config.profile:
         result["profile"] = profile.profile(problem, state.x[best], J, analysis)
     files.write_json(work / "fit.json", result)

@@ -34,7 +34,7 @@ def optax_optimizer(problem: Problem, options) -> Optimizer:
     static = dataclasses.replace(problem.static, checkpoint_steps=CHECKPOINT_STEPS)
 
     def cost(x, arrays):
-        r, _ = _evaluate(static, x, arrays, with_jacobian=False)
+        r, _ = _evaluate(static, problem.expand(x), arrays, with_jacobian=False)
         return 0.5 * jnp.sum(r * r)
 
     @jax.jit

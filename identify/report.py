@@ -135,7 +135,7 @@ def fit_json(problem, state, best, analysis, options, starts, same, wall_s, fitt
                        "finals_theta": [] if finals is None else [[float(v) for v in row] for row in finals],
                        "same_optimum_mask": [bool(v) for v in same]},
         "n_data": analysis["n_data"], "dof": analysis["dof"], "residual_scale": _f(analysis["residual_scale"]),
-        "sigma_Nm": problem.static.sigma, "covariance_method": analysis["covariance_method"],
+        "sigma_Nm": problem.sigma, "covariance_method": analysis["covariance_method"],
         "correlation": {"names": names, "matrix": [[_f(v) for v in row] for row in analysis["correlation"]]},
         "identifiability": analysis["identifiability"],
         "lumped": lumped(problem, analysis["theta"], np.nan_to_num(analysis["cov_theta"]), truth),
@@ -155,12 +155,13 @@ def fitted_vehicle_toml(vehicle: Path, estimates: dict) -> str:
 def traces(problem, y: np.ndarray, x: np.ndarray) -> dict:
     """Measured and fitted channels [C, R, N] (the model through the sensor model at x, sensor.logged),
     masks, the grid and the labels: what traces.npz holds and the plots draw."""
-    P, n, R = problem.n_phys, problem.static.n_entries, y.shape[1]
-    o, d, g, tau = sensor.split(problem.static.sensor, np.asarray(x[P:], float), R, n)
+    P, R, n, N = problem.n_phys, y.shape[1], len(problem.labels), problem.n_steps
+    z = problem.expand(np.asarray(x, float))[P:]
+    o, d, g, tau = sensor.split(problem.static.sensor, z, R, problem.static.n_entries)
     front = np.array([t == "front_axle_torque_Nm" for t in problem.static.targets], float)[:, None, None]
     model = np.asarray(sensor.logged(problem.static.sensor, y, o, d, g, tau, problem.t, problem.dt_s, front))
-    return {"t": problem.t, "measured": np.asarray(problem.arrays.data)[:, :n],
-            "mask": np.asarray(problem.arrays.mask)[:, :n], "model": model[:, :n],
+    return {"t": problem.t[:N], "measured": np.asarray(problem.arrays.data)[:, :n, :N],
+            "mask": np.asarray(problem.arrays.mask)[:, :n, :N], "model": model[:, :n, :N],
             "labels": np.array(problem.labels), "targets": np.array(problem.static.targets)}
 
 

@@ -3,7 +3,9 @@
 Each run of a dataset becomes one entry of a batch: its vehicle parameters (the vehicle file, the
 run's own fields and added masses, then the free parameters), its driver inputs rebuilt from the
 protocol settings (`run_inputs`, shared with synth.py so a synthetic log and its fit see the same
-inputs) and its logs resampled onto the simulation grid, padded to one length with masks. A time
+inputs) and its logs resampled onto the simulation grid, padded to one length with masks. A fit pads
+the grid and the batch further, to shape buckets (`bucket`), so that a campaign of a similar size
+runs the programs another one compiled (docs/model.md section 6.2). A time
 series is a rollout from rest; a steady run is one steady state per point (prescribed-speed drive at
 the run's carrier speed: in a steady state the axle torques do not depend on which source holds it).
 
@@ -57,6 +59,20 @@ def cycle_timeline(run_settings: dict) -> scenario.SteeringCycle:
                                   steer_ramp_s=s["steer_ramp_s"], circle_s=s["circle_s"], stop_s=s["stop_s"])
 
 
+STEPS_PER_OCTAVE = 8  # grid lengths a fit pads to: at most 1/8 more steps than the longest run
+RUNS_PER_OCTAVE = 4  # batch sizes: at most 1/4 more entries than the runs (or steady points)
+
+
+def bucket(n: int, per_octave: int) -> int:
+    """The smallest size >= n on a ladder of `per_octave` (a power of two) evenly spaced sizes per
+    octave: n up to per_octave, else the next multiple of 2^(floor(log2 n) - log2 per_octave), which
+    exceeds n by less than n / per_octave (per_octave 8: 6401 -> 6656, 6656 -> 6656, 6657 -> 7168)."""
+    if n <= per_octave:
+        return n
+    step = 1 << (n.bit_length() - 1 - (per_octave.bit_length() - 1))
+    return -(-n // step) * step
+
+
 @pytree_dataclass
 class Arrays:
     """The batch (one entry per time-series run, or per steady point) that `evaluate` takes."""
@@ -67,6 +83,7 @@ class Arrays:
     cond_active: jax.Array  # [P, R] 1 where it does (the free value is not used there)
     data: jax.Array  # [C, R, N]
     mask: jax.Array  # [C, R, N]
+    sigma: jax.Array  # [] the noise level sigma_Nm of the dataset [N m] (traced: a program serves any)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,9 +94,8 @@ class Static:
     steady: bool
     targets: tuple
     sensor: sen.SensorModel
-    sigma: float
     huber: float | None
-    n_entries: int  # real batch entries; the batch may be padded to a multiple of the device count
+    n_entries: int  # batch entries with sensor terms in the program's vector (Problem.expand)
     checkpoint_steps: int | None = None  # rollouts in jax.checkpoint segments (reverse mode: optax)
     backend: tdyn_backend.Backend = tdyn_backend.Planar()  # the model of the time series (substeps set: at_dt)
     dt_s: float = 0.0  # the grid's step [s] (time series: the sensor model's delay and drift)
@@ -92,8 +108,11 @@ class Problem:
     static: Static
     arrays: Arrays
     labels: tuple  # one per real batch entry: run id (steady: "run id / point")
-    t: np.ndarray  # [N] the simulation grid (time series)
+    t: np.ndarray  # [N] the simulation grid (time series), padding included
     dt_s: float
+    n_steps: int  # the grid's steps up to the end of the longest run (t[:n_steps])
+    columns: np.ndarray  # [K] where each optimiser variable sits in the program's vector [K']
+    template: np.ndarray  # [K'] the program's vector with the sensor terms neutral
 
     @property
     def n_phys(self) -> int:
@@ -112,6 +131,22 @@ class Problem:
         theta = np.atleast_2d(theta)
         nuis = np.tile(self.static.sensor.neutral(self.labels), (theta.shape[0], 1))
         return np.concatenate([prm.to_u(self.static.free, theta), nuis], axis=1)
+
+    def expand(self, X):
+        """Optimiser vectors X [..., K] as the program's vectors [..., K']: the sensor terms of the
+        batch's padding entries neutral (the identity where there are none). A jax array (traced or
+        not) gives a jax array, anything else a numpy one (no program to compile on the host)."""
+        if isinstance(X, jax.Array):
+            base = jnp.broadcast_to(jnp.asarray(self.template, X.dtype), X.shape[:-1] + self.template.shape)
+            return base.at[..., self.columns].set(X)
+        X = np.asarray(X, float)
+        out = np.broadcast_to(self.template, X.shape[:-1] + self.template.shape).copy()
+        out[..., self.columns] = X
+        return out
+
+    @property
+    def sigma(self) -> float:
+        return float(self.dataset.sigma_Nm)
 
     def n_data(self) -> int:
         return int(np.sum(np.asarray(self.arrays.mask))) + sum(f.prior_sd is not None for f in self.static.free)
@@ -137,17 +172,22 @@ def _entries(ds: Dataset, params: VehicleParams):
 
 def build(ds: Dataset, params: VehicleParams, free: tuple, sensor: sen.SensorModel = sen.SYNTHETIC,
           huber: float | None = None, dt_s: float | None = None,
-          backend: tdyn_backend.Backend = tdyn_backend.Planar()) -> Problem:
+          backend: tdyn_backend.Backend = tdyn_backend.Planar(), buckets: bool = False) -> Problem:
     """The batched problem of a dataset for a vehicle and a free set; the time series roll out on
     backend (a tdyn.backend object), steady runs need one that solves steady states; sensor: the
-    nuisance terms of the front-axle torque channel (steady targets take none)."""
+    nuisance terms of the front-axle torque channel (steady targets take none). buckets: pad the grid
+    to bucket(N, STEPS_PER_OCTAVE) steps and the batch to bucket(R, RUNS_PER_OCTAVE) entries (then to a
+    multiple of the device count, as always), masked, the padding entries with sensor terms of their
+    own in the program's vector, so that the programs depend on the buckets, not on the campaign."""
     if ds.runs[0].steady and not backend.steady:
         raise DatasetError(f"{ds.root}: steady runs are planar steady states; the {backend.name} backend fits "
                            "time series only")
     entries = _entries(ds, params)
     n_real = len(entries)
     devices = jax.local_devices()  # under jax.distributed each process fits on its own devices
-    entries += [entries[-1]] * (-n_real % len(devices))  # padding: masked out below
+    R = bucket(n_real, RUNS_PER_OCTAVE) if buckets else n_real
+    R = -(-R // len(devices)) * len(devices)
+    entries += [entries[-1]] * (R - n_real)  # padding: masked out below
     steady_kind = ds.runs[0].steady
     if steady_kind:
         params = dataclasses.replace(params, driveline=dataclasses.replace(params.driveline, drive="speed"))
@@ -155,7 +195,6 @@ def build(ds: Dataset, params: VehicleParams, free: tuple, sensor: sen.SensorMod
     dt = simulation_dt(ds, params, dt_s)
     params = set_field(params, "sim.dt_s", dt)
     M = max(1, max(len(e[2]) for e in entries))
-    R = len(entries)
     batch = stack([with_added_masses(params, e[2], M) for e in entries])
     names = sorted({k for e in entries for k in e[1]})
     for name in names:
@@ -169,7 +208,7 @@ def build(ds: Dataset, params: VehicleParams, free: tuple, sensor: sen.SensorMod
                 cond_value[i, j], cond_active[i, j] = e[1][f.name], 1.0
     C = len(ds.targets)
     if steady_kind:
-        t = np.zeros(1)
+        t, n_steps = np.zeros(1), 1
         data, mask = np.zeros((C, R, 1)), np.zeros((C, R, 1))
         for j, (_, _, _, run, k) in enumerate(entries[:n_real]):
             for c, name in enumerate(ds.targets):
@@ -181,17 +220,23 @@ def build(ds: Dataset, params: VehicleParams, free: tuple, sensor: sen.SensorMod
             inputs.append(scenario.constant(s["carrier_speed_rad_s"], grade_rad=math.atan(s["grade_pct"] / 100.0)))
     else:
         t, values, masks = grid(ds, dt)
-        data, mask = np.stack(values), np.stack(masks)
-        data = np.concatenate([data, data[:, -1:].repeat(R - n_real, axis=1)], axis=1)
-        mask = np.concatenate([mask, np.zeros_like(mask[:, :1]).repeat(R - n_real, axis=1)], axis=1)
+        n_steps = t.size
+        N = bucket(n_steps, STEPS_PER_OCTAVE) if buckets else n_steps
+        t = np.arange(N) * dt
+        data, mask = np.zeros((C, R, N)), np.zeros((C, R, N))
+        data[:, :n_real, :n_steps], mask[:, :n_real, :n_steps] = np.stack(values), np.stack(masks)
         inputs = [run_inputs(e[3], params, dt, t.size) for e in entries]
     mask[:, n_real:] = 0.0
     inputs = stack(inputs)
     arrays = _shard(Arrays(batch, inputs, jnp.asarray(cond_value), jnp.asarray(cond_active), jnp.asarray(data),
-                           jnp.asarray(mask)), devices)
-    static = Static(tuple(free), steady_kind, ds.targets, sensor, float(ds.sigma_Nm), huber, n_real,
-                    backend=backend.at_dt(dt), dt_s=dt)
-    return Problem(ds, params, static, arrays, tuple(e[0] for e in entries[:n_real]), t, dt)
+                           jnp.asarray(mask), jnp.asarray(float(ds.sigma_Nm))), devices)
+    n_program = R if buckets else n_real
+    static = Static(tuple(free), steady_kind, ds.targets, sensor, huber, n_program, backend=backend.at_dt(dt), dt_s=dt)
+    where = {name: P + i for i, name in enumerate(sensor.names(range(n_program)))}
+    columns = np.array(list(range(P)) + [where[name] for name in sensor.names(range(n_real))], int)
+    template = np.concatenate([np.zeros(P), sensor.neutral(range(n_program))])
+    return Problem(ds, params, static, arrays, tuple(e[0] for e in entries[:n_real]), t, dt, n_steps, columns,
+                   template)
 
 
 def _shard(arrays: Arrays, devices) -> Arrays:
@@ -204,7 +249,8 @@ def _shard(arrays: Arrays, devices) -> Arrays:
     mesh = Mesh(np.array(devices), ("batch",))
     first, second = NamedSharding(mesh, PartitionSpec("batch")), NamedSharding(mesh, PartitionSpec(None, "batch"))
     return Arrays(jax.device_put(arrays.params, first), jax.device_put(arrays.inputs, first),
-                  *(jax.device_put(a, second) for a in (arrays.cond_value, arrays.cond_active, arrays.data, arrays.mask)))
+                  *(jax.device_put(a, second) for a in (arrays.cond_value, arrays.cond_active, arrays.data, arrays.mask)),
+                  jax.device_put(arrays.sigma, NamedSharding(mesh, PartitionSpec())))
 
 
 def _params(static: Static, theta, arrays: Arrays) -> VehicleParams:
@@ -265,7 +311,7 @@ def _evaluate(static: Static, x, arrays: Arrays, with_jacobian: bool = True):
     ys, dys = sen.delayed(y, taus, static.dt_s) if static.sensor.delay != "off" else (y, jnp.zeros_like(y))
     gain = 1.0 + front * (g - 1.0)
     m = arrays.mask
-    e = m * (gain * ys + front * (o[None, :, None] + d[None, :, None] * t) - arrays.data) / static.sigma
+    e = m * (gain * ys + front * (o[None, :, None] + d[None, :, None] * t) - arrays.data) / arrays.sigma
     psi, dpsi = _huber(e, static.huber) if static.huber else (e, jnp.ones_like(e))
     theta = prm.to_theta(static.free, u)
     priors = [(i, f) for i, f in enumerate(static.free) if f.prior_sd is not None]
@@ -273,8 +319,8 @@ def _evaluate(static: Static, x, arrays: Arrays, with_jacobian: bool = True):
     if not with_jacobian:
         return r, y
     dys_du = sen.delayed_tangents(dy, taus, static.dt_s) if static.sensor.delay != "off" else dy
-    cols = [(m * gain / static.sigma)[..., None] * dys_du]
-    cols += sen.columns(static.sensor, m * front / static.sigma, ys, dys, g, t, static.n_entries)
+    cols = [(m * gain / arrays.sigma)[..., None] * dys_du]
+    cols += sen.columns(static.sensor, m * front / arrays.sigma, ys, dys, g, t, static.n_entries)
     J = (dpsi[..., None] * jnp.concatenate(cols, axis=-1)).reshape(C * R * N, -1)
     if priors:
         dth = jax.jacfwd(lambda uu: prm.to_theta(static.free, uu))(u).diagonal()
@@ -286,7 +332,7 @@ def _evaluate(static: Static, x, arrays: Arrays, with_jacobian: bool = True):
 
 
 def jacobian(static: Static, x, arrays: Arrays):
-    """(J [n, K], y [C, R, N]) at one optimiser vector x [K], traceable in x and arrays (experiment
+    """(J [n, K'], y [C, R, N]) at one program vector x [K'] (Problem.expand), traceable in x and arrays (experiment
     design differentiates the information of a run through its settings, docs/model.md section 6.8)."""
     _, J, y = _evaluate(static, x, arrays)
     return J, y
@@ -301,11 +347,16 @@ def _evaluate_many(static: Static, X, arrays: Arrays, with_jacobian: bool):
 def evaluate(problem: Problem, X, with_jacobian: bool = True):
     """Residuals r [S, n], Jacobians J [S, n, K] and model channels y [S, C, R, N] at optimiser
     vectors X [S, K] (several starts at once; one compile per problem shape, its traced program kept
-    on disk by tdyn.programs, so a warm run does not trace it)."""
+    on disk by tdyn.programs, so a warm run does not trace it). The program takes the vectors
+    expanded (Problem.expand); the Jacobian's columns of the padding entries are dropped."""
     arrays = problem.arrays
     placed = arrays.data.sharding
     if isinstance(placed, jax.sharding.NamedSharding):  # the runs spread over devices: X on each of them
         placed = jax.sharding.NamedSharding(placed.mesh, jax.sharding.PartitionSpec())
-    X = jax.device_put(jnp.atleast_2d(jnp.asarray(X, float)), placed)
+    X = jax.device_put(problem.expand(np.atleast_2d(np.asarray(X, float))), placed)
     fun = lambda X, arrays: _evaluate_many(problem.static, X, arrays, with_jacobian)
-    return jax.device_get(programs.compiled(fun, (problem.static, with_jacobian), X, arrays)(X, arrays))
+    out = jax.device_get(programs.compiled(fun, (problem.static, with_jacobian), X, arrays)(X, arrays))
+    if not with_jacobian:
+        return out
+    r, J, y = out
+    return r, J[..., problem.columns], y

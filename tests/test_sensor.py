@@ -148,3 +148,56 @@ def test_degraded_log_gives_back_delay_gain_offsets_and_drifts(degraded, tmp_pat
     assert set(off["nuisance"]) == {f"offset[{p['id']}]" for p in PROGRAMME}
     assert off["residual_scale"] > 1.5 * result["residual_scale"]  # the lag, gain and drift left in the residuals
     assert off["adequacy"]["misfit"] and "does not explain the data" in off["adequacy"]["warning"]
+
+
+def test_buckets_are_a_ladder_of_per_octave_sizes_padding_by_less_than_one_part_in_per_octave():
+    for per_octave in (1, 4, 8):
+        sizes = [residuals.bucket(n, per_octave) for n in range(1, 5000)]
+        for n, b in enumerate(sizes, start=1):
+            assert n <= b < n * (1 + 1 / per_octave) or (n <= per_octave and b == n), (n, per_octave)
+            assert residuals.bucket(b, per_octave) == b
+        assert sizes == sorted(sizes)
+        assert len({b for n, b in enumerate(sizes, start=1) if 2048 < n <= 4096}) == per_octave
+
+
+def test_a_bucketed_problem_fits_as_the_campaign_and_serves_a_campaign_of_another_size(sensed, clean, tmp_path,
+                                                                                     monkeypatch):
+    """residuals.build(buckets=True) pads the grid and the batch (a padding run, as one-per-octave
+    buckets give 3 runs -> 4), masked: the residuals, the Jacobian's columns of the real variables and
+    the traces are those of the unpadded problem. A campaign a few samples shorter lands in the same
+    buckets and evaluates with the program already traced (tdyn.programs), not a new one."""
+    from tdyn import programs
+    from tdyn.identify import report
+
+    problem, x = sensed
+    monkeypatch.setattr(residuals, "RUNS_PER_OCTAVE", 1)
+    ds = dataset.load(clean)
+    padded = residuals.build(ds, problem.base, problem.static.free, problem.static.sensor, buckets=True)
+    C, R, N = problem.arrays.data.shape
+    Cp, Rp, Np = padded.arrays.data.shape
+    assert (Cp, Rp) == (C, residuals.bucket(R, 1)) and Rp > R and N < Np == residuals.bucket(N, 8)
+    assert padded.names == problem.names and padded.n_data() == problem.n_data()
+    r, J, y = residuals.evaluate(problem, x[None])
+    rp, Jp, yp = residuals.evaluate(padded, x[None])
+    assert Jp.shape[-1] == J.shape[-1] == x.size
+    rows = lambda a, n_c, n_r, n: a[0, :C * Rp * Np].reshape(n_c, n_r, n, -1)[:, :R, :N]
+    np.testing.assert_allclose(rows(rp[..., None], Cp, Rp, Np), r[0].reshape(C, R, N, 1), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(rows(Jp, Cp, Rp, Np), J[0].reshape(C, R, N, -1), rtol=1e-7, atol=1e-7 * np.abs(J).max())
+    assert np.sum(rp[0] ** 2) == pytest.approx(np.sum(r[0] ** 2), rel=1e-12)
+    for key, a in report.traces(problem, y[0], x).items():
+        b = report.traces(padded, yp[0], x)[key]
+        assert a.shape == b.shape, key
+        if a.dtype.kind == "f":
+            np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9)
+
+    shorter = tmp_path / "shorter"
+    shorter.mkdir()
+    for p in clean.iterdir():
+        text = p.read_text()
+        (shorter / p.name).write_text("\n".join(text.splitlines()[:-7]) + "\n" if p.suffix == ".csv" else text)
+    other = residuals.build(dataset.load(shorter), problem.base, problem.static.free, problem.static.sensor,
+                            buckets=True)
+    assert other.n_steps < padded.n_steps and other.arrays.data.shape == padded.arrays.data.shape
+    traced = set(programs._EXPORTED)
+    residuals.evaluate(other, other.x0(np.array([[0.021]])))
+    assert set(programs._EXPORTED) == traced

@@ -23,7 +23,7 @@ def _fit_config(args):
 def _announcement(problem, X0, config) -> str:
     """The fit's first lines on stderr: what is fitted to what, with how many starts."""
     n = len(problem.labels)
-    kind = "steady points" if problem.static.steady else f"runs on a {problem.t.size}-step grid (dt = {problem.dt_s:g} s)"
+    kind = "steady points" if problem.static.steady else f"runs on a {problem.n_steps}-step grid (dt = {problem.dt_s:g} s)"
     return (f"fitting {', '.join(f.name for f in problem.static.free)}\n  to {n} {kind}, {problem.n_data()} data; "
             f"{X0.shape[0]} start(s), {config.options.optimizer}; the first iteration includes the compile")
 
