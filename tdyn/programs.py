@@ -23,6 +23,11 @@ in a multi-process job, nothing is written. Cold, warm or without a folder, the 
 the same exported one, so the results are the same bits. A compiled program's file adds to that
 digest the XLA flags, the platform and the CPU (model and feature flags) it was compiled for; it
 is machine code, loaded as such, like the files of JAX's own cache.
+
+The folder holds at most MAX_FOLDER_BYTES: each store removes the least recently used files (by
+modification time, which every load refreshes) until the rest fit, so programs of older tdyn
+versions and of shapes no longer run go first. A file removed while another process reads it is
+traced or compiled again there.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ from jaxlib import xla_client
 from tdyn.files import atomic_write_bytes
 
 FORMAT = 1  # bump when the key or the file's layout changes
+MAX_FOLDER_BYTES = 512 * 2**20  # the programs folder's size; a sweep's compiled program is about 4 MB
 _EXPORTED: dict = {}  # digest -> jax.export.Exported, for this process
 _COMPILED: dict = {}  # (digest, shardings) -> (compiled program, compiled here); (digest, devices, trees) -> per device
 CACHE_ASKED = "/jax/compilation_cache/compile_requests_use_cache"  # jax.monitoring events of the persistent cache
@@ -101,14 +107,53 @@ def _folder() -> Path | None:
     return Path(cache).parent / "programs"
 
 
-def _load(path: Path):
-    if not path.is_file():
+def _read(path: Path) -> bytes | None:
+    """The file's bytes, its modification time set to now (`_prune` removes the least recently used
+    first); None where it cannot be read (no such file, another process just removed it, no folder)."""
+    try:
+        data = path.read_bytes()
+    except OSError:
         return None
     try:
-        return jax.export.deserialize(bytearray(path.read_bytes()))
+        os.utime(path)
+    except OSError:  # a read-only folder: the file stays as old as it was
+        pass
+    return data
+
+
+def _load(path: Path):
+    data = _read(path)
+    if data is None:
+        return None
+    try:
+        return jax.export.deserialize(bytearray(data))
     except Exception as err:  # a truncated or foreign file: trace again and overwrite it
         warnings.warn(f"{path}: unreadable stored program ({type(err).__name__}); tracing it again", stacklevel=3)
         return None
+
+
+def _prune(folder: Path, keep: Path) -> None:
+    """Remove the folder's least recently modified files until it holds at most MAX_FOLDER_BYTES,
+    never `keep` (the file just written) nor another process's file being written (".*.tmp")."""
+    files = []
+    for p in folder.iterdir():
+        try:
+            st = p.stat()
+        except OSError:  # removed meanwhile
+            continue
+        if p.is_file() and not p.name.startswith("."):
+            files.append((st.st_mtime, st.st_size, p))
+    total = sum(size for _, size, _ in files)
+    for _, size, p in sorted(files):
+        if total <= MAX_FOLDER_BYTES:
+            break
+        if p == keep:
+            continue
+        try:
+            p.unlink(missing_ok=True)
+        except OSError:  # not ours to remove: it stays
+            continue
+        total -= size
 
 
 def _store(path: Path, data: bytes, what: str) -> None:
@@ -116,6 +161,8 @@ def _store(path: Path, data: bytes, what: str) -> None:
         atomic_write_bytes(path, data)
     except OSError as err:  # a read-only or full cache: the run goes on, the next one makes it again
         warnings.warn(f"{path.parent}: cannot store the {what} program ({err.strerror or err})", stacklevel=3)
+        return
+    _prune(path.parent, path)
 
 
 def exported(fun, static, *args):
@@ -185,10 +232,11 @@ def _serialized(run):
 def _read_compiled(path: Path | None):
     """The stored compiled program of `_serialized`, or None: no file, or an unreadable one (the next
     compile made here rewrites it)."""
-    if path is None or not path.is_file():
+    data = None if path is None else _read(path)
+    if data is None:
         return None
     try:
-        return pickle.loads(path.read_bytes())
+        return pickle.loads(data)
     except Exception:  # noqa: BLE001 (a truncated or foreign file)
         return None
 

@@ -106,6 +106,35 @@ def test_an_unreadable_program_is_traced_again_and_rewritten(folder):
     assert len(traces) == 2  # the rewritten file loads
 
 
+def test_the_folder_keeps_to_its_size_removing_the_least_recently_used_first(folder, monkeypatch):
+    """A store over MAX_FOLDER_BYTES removes the files least recently written or loaded (a load
+    refreshes a file's time), never the one just written nor another process's file being written."""
+    import time
+
+    fun, traces = _counted()
+    x, p = jnp.linspace(0.0, 3.0, 7), {"a": jnp.asarray(2.0), "b": jnp.arange(7.0)}
+    made = []
+    for static in ("a", "b"):
+        programs.compiled(fun, static, x, p)
+        made += [q for q in folder.glob("*.jaxexport") if q not in made]
+    a, b = made
+    monkeypatch.setattr(programs, "MAX_FOLDER_BYTES", a.stat().st_size + b.stat().st_size + a.stat().st_size // 2)
+    old = time.time() - 1000.0
+    os.utime(a, (old, old))
+    os.utime(b, (old + 100.0, old + 100.0))  # b written after a
+    partial = folder / f".{a.name}.x1.tmp"
+    partial.write_bytes(a.read_bytes())
+    os.utime(partial, (old - 100.0, old - 100.0))
+    _new_process()
+    programs.compiled(fun, "a", x, p)  # loaded, not traced: now the most recently used
+    assert len(traces) == 2 and a.stat().st_mtime > old + 500.0
+    programs.compiled(fun, "c", x, p)  # stored: over the limit, so b goes
+    assert a.is_file() and not b.exists() and partial.is_file() and len(list(folder.glob("*.jaxexport"))) == 2
+    _new_process()
+    programs.compiled(fun, "b", x, p)
+    assert len(traces) == 4  # b traced again
+
+
 def test_a_program_called_on_other_arguments_is_refused(folder):
     fun, _ = _counted()
     x, p = jnp.linspace(0.0, 3.0, 7), {"a": jnp.asarray(2.0), "b": jnp.arange(7.0)}
