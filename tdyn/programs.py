@@ -135,8 +135,12 @@ def _load(path: Path):
 def _prune(folder: Path, keep: Path) -> None:
     """Remove the folder's least recently modified files until it holds at most MAX_FOLDER_BYTES,
     never `keep` (the file just written) nor another process's file being written (".*.tmp")."""
+    try:
+        entries = list(folder.iterdir())
+    except OSError:  # the folder went meanwhile
+        return
     files = []
-    for p in folder.iterdir():
+    for p in entries:
         try:
             st = p.stat()
         except OSError:  # removed meanwhile
