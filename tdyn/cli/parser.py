@@ -118,6 +118,11 @@ outputs in DIR: fit.json (estimates, standard errors, 95% intervals, sensor term
 correlations, identifiability, cost history, stop reason), fitted_vehicle.toml, traces.npz,
 measured_vs_model.png, residuals.png, residual_spectrum.png, cost.png, correlation.png, and
 checkpoint.json (written every iteration, for --resume).
+
+compiles: the first fit compiles its programs (about 20 s on a 2-core CPU) and keeps them in
+~/.cache/tdyn. The grid is padded to at most 1/8 more steps than the longest run and the runs to at
+most 1/4 more (masked; docs/model.md section 6.2), so a later campaign of a similar size, with the
+same vehicle kind, free set and sensor model, runs those programs without compiling.
 """
 
 
