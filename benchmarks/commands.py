@@ -15,8 +15,8 @@ them, tdyn/programs.py; the first such sweep also compiles for its second device
 cold run moved there instead of compiling it). The fit then runs "another campaign" --repeats
 times: the shipped campaign with the last 40 k samples (0.4 k s) of every run cut, k = 1, 2, ...,
 each new to the caches, of a similar size: its grid falls in the shipped campaign's shape bucket
-(docs/model.md section 6.2), so it runs the programs the runs before compiled. Wall time is the whole process,
-imports included; "in the job" is the time the job prints ("done in"). The ratio is the median
+(docs/model.md section 6.2), so it runs the programs the runs before compiled. Wall time is the
+whole process, imports included; "in the job" is the time the job prints ("done in"). The ratio is the median
 baseline over the median warm time, from the same run. Timings are wall clock on a machine that may
 be shared: the load average is printed before and after.
 """

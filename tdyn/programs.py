@@ -56,7 +56,8 @@ from tdyn.files import atomic_write_bytes
 FORMAT = 1  # bump when the key or the file's layout changes
 MAX_FOLDER_BYTES = 512 * 2**20  # the programs folder's size; a sweep's compiled program is about 4 MB
 _EXPORTED: dict = {}  # digest -> jax.export.Exported, for this process
-_COMPILED: dict = {}  # (digest, shardings) -> (compiled program, compiled here); (digest, devices, trees) -> per device
+_COMPILED: dict = {}  # (digest, shardings) -> (compiled program, whether XLA compiled it in this process)
+_PER_DEVICE: dict = {}  # (digest, devices, the arguments' trees) -> [compiled program of each device]
 CACHE_ASKED = "/jax/compilation_cache/compile_requests_use_cache"  # jax.monitoring events of the persistent cache
 CACHE_HIT = "/jax/compilation_cache/cache_hits"
 _LOCK = threading.Lock()
@@ -350,9 +351,9 @@ def executables(program, args_by_device: dict) -> dict:
     devices = list(args_by_device)
     flat = [jax.tree.flatten(args_by_device[d]) for d in devices]
     key = (program[0], tuple(devices), tuple(tree for _, tree in flat))
-    if key not in _COMPILED:
-        _COMPILED[key] = _per_device(program, [_specs(leaves) for leaves, _ in flat], devices)
-    return {d: _checked(run, tree) for d, run, (_, tree) in zip(devices, _COMPILED[key], flat)}
+    if key not in _PER_DEVICE:
+        _PER_DEVICE[key] = _per_device(program, [_specs(leaves) for leaves, _ in flat], devices)
+    return {d: _checked(run, tree) for d, run, (_, tree) in zip(devices, _PER_DEVICE[key], flat)}
 
 
 def compiled(fun, static, *args):

@@ -24,6 +24,7 @@ def folder(tmp_path, monkeypatch):
     monkeypatch.setattr(programs, "_folder", lambda: tmp_path / "programs")
     monkeypatch.setattr(programs, "_EXPORTED", {})
     monkeypatch.setattr(programs, "_COMPILED", {})
+    monkeypatch.setattr(programs, "_PER_DEVICE", {})
     return tmp_path / "programs"
 
 
@@ -40,6 +41,7 @@ def _counted():
 def _new_process():
     programs._EXPORTED.clear()
     programs._COMPILED.clear()
+    programs._PER_DEVICE.clear()
 
 
 def test_a_warm_process_loads_the_program_and_gets_the_same_bits(folder):
@@ -147,6 +149,7 @@ def test_without_a_folder_nothing_is_written(tmp_path, monkeypatch):
     monkeypatch.setattr(programs, "_folder", lambda: None)
     monkeypatch.setattr(programs, "_EXPORTED", {})
     monkeypatch.setattr(programs, "_COMPILED", {})
+    monkeypatch.setattr(programs, "_PER_DEVICE", {})
     fun, traces = _counted()
     x, p = jnp.linspace(0.0, 3.0, 7), {"a": jnp.asarray(2.0), "b": jnp.arange(7.0)}
     y, _ = programs.compiled(fun, "static", x, p)(x, p)
@@ -164,6 +167,7 @@ def test_a_folder_that_cannot_be_written_warns_and_the_run_goes_on(tmp_path, mon
     monkeypatch.setattr(programs, "_folder", lambda: blocked / "programs")
     monkeypatch.setattr(programs, "_EXPORTED", {})
     monkeypatch.setattr(programs, "_COMPILED", {})
+    monkeypatch.setattr(programs, "_PER_DEVICE", {})
     fun, _ = _counted()
     x, p = jnp.linspace(0.0, 3.0, 7), {"a": jnp.asarray(2.0), "b": jnp.arange(7.0)}
     with pytest.warns(UserWarning, match="cannot store the traced program"):
@@ -199,6 +203,7 @@ direct = {d: jax.jit(fun)(*data[d]) for d in devices}
 def run(case):
     programs._EXPORTED.clear()
     programs._COMPILED.clear()
+    programs._PER_DEVICE.clear()
     compiles.clear()
     runs = programs.executables(programs.exported(fun, "static", *data[devices[0]]), data)
     for d in devices:
